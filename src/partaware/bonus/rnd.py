@@ -1,0 +1,134 @@
+"""Random Network Distillation (Burda et al., 2019), as in the paper's Section V-C and Fig. 6.
+
+The bonus of a transition is the squared error between a frozen random target and a trained
+predictor on the whitened newest frame of s_{t+1} (Eq. 14 without z). Subclasses add an extra input
+(the code z, the soft map alpha, the IDM features) through :meth:`RNDBonus.inputs`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import nn
+
+from ..config import TrainConfig
+from ..networks import NATURE_FEATURES, as_conv_input, layer_init, nature_convs, use_channels_last
+from ..normalize import ObsNormalizer
+from ..storage import Rollout
+from .base import Bonus
+from .registry import register
+
+#: samples per forward pass when scoring a whole rollout without gradients
+SCORE_CHUNK = 4096
+
+
+class RNDNet(nn.Module):
+    """Target (``predictor=False``) or predictor network of RND.
+
+    Convs: 32 8x8/4, 64 4x4/2, 64 3x3/1 with leaky ReLU; then the target has one linear layer to 512,
+    the predictor 512 ReLU, 512 ReLU, linear 512. ``extra_features`` > 0 joins a vector to the
+    flattened conv output before the first linear layer (the ``concat`` fusion of a code).
+    """
+
+    def __init__(self, in_channels: int = 1, extra_features: int = 0, predictor: bool = False, out: int = 512):
+        super().__init__()
+        self.convs = nature_convs(in_channels, activation=nn.LeakyReLU)
+        width = NATURE_FEATURES + extra_features
+        if predictor:
+            self.head = nn.Sequential(
+                layer_init(nn.Linear(width, 512)), nn.ReLU(),
+                layer_init(nn.Linear(512, 512)), nn.ReLU(),
+                layer_init(nn.Linear(512, out)),
+            )
+        else:
+            self.head = layer_init(nn.Linear(width, out))
+        self.channels_last = False
+
+    def forward(self, x: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+        """x (B,C,84,84) float whitened; extra (B,E) or None -> (B, 512)."""
+        h = self.convs(as_conv_input(x, self.channels_last))
+        if extra is not None:
+            h = torch.cat([h, extra], 1)
+        return self.head(h)
+
+
+@register("rnd")
+class RNDBonus(Bonus):
+    """Plain RND on the newest frame of s_{t+1}."""
+
+    #: input channels of target/predictor beyond the frame (the ``channel`` fusion of a code)
+    extra_channels: int = 0
+    #: width of a vector joined to the conv features (the ``concat`` fusion)
+    extra_features: int = 0
+
+    def __init__(self, cfg: TrainConfig, num_actions: int, device: torch.device):
+        super().__init__(cfg, num_actions, device)
+        in_ch = 1 + self.extra_channels
+        self.target = RNDNet(in_ch, self.extra_features, predictor=False).to(device)
+        self.predictor = RNDNet(in_ch, self.extra_features, predictor=True).to(device)
+        use_channels_last(self.target, cfg.channels_last)
+        use_channels_last(self.predictor, cfg.channels_last)
+        self.target.requires_grad_(False)  # the target is a fixed random function
+        self.target.eval()
+        self.optimizer = torch.optim.Adam(self.predictor.parameters(), lr=cfg.bonus_lr)
+        self.obs_norm = ObsNormalizer((1, 84, 84), clip=cfg.obs_clip, device=device)
+
+    # -- inputs ------------------------------------------------------------------------------
+    def inputs(self, rollout: Rollout, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The RND input of the samples ``index`` (flat t*N+n): whitened newest frame of s_{t+1}."""
+        frames = rollout.next_frames.flatten(0, 1)[index]
+        return self.obs_norm.normalize(frames), None
+
+    def observe(self, rollout: Rollout) -> None:
+        """Fold this rollout's s_{t+1} into the input statistics (before scoring, as reference RND)."""
+        self.obs_norm.update(rollout.next_frames.flatten(0, 1))
+
+    def init_stats(self, next_frames: torch.Tensor, rgb: torch.Tensor | None) -> None:
+        self.obs_norm.update(next_frames)
+
+    # -- bonus ---------------------------------------------------------------------------------
+    def errors(self, x: torch.Tensor, extra: torch.Tensor | None) -> torch.Tensor:
+        """Per-sample squared error between target and predictor, mean over the 512 features (B,)."""
+        with torch.no_grad():
+            target = self.target(x, extra)
+        return (self.predictor(x, extra) - target).square().mean(1)
+
+    @torch.no_grad()
+    def score(self, rollout: Rollout) -> torch.Tensor:
+        self.observe(rollout)
+        T, N = rollout.num_steps, rollout.num_envs
+        out = torch.empty(T * N, device=self.device)
+        for idx in torch.arange(T * N, device=self.device).split(SCORE_CHUNK):
+            out[idx] = self.errors(*self.inputs(rollout, idx))
+        return out.view(T, N)
+
+    def update(self, rollout: Rollout, index: torch.Tensor) -> dict[str, torch.Tensor]:
+        # Train on a random share of the minibatch (update_proportion), on the very frames the bonus
+        # scored: s_{t+1}, not s_t (cleanrl's RND script trained on s_t).
+        keep = torch.rand(index.shape[0], device=self.device) < self.cfg.update_proportion
+        if not keep.any():
+            return {}
+        loss = self.errors(*self.inputs(rollout, index[keep])).mean()
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        return {"rnd_loss": loss.detach()}
+
+    # -- checkpoint ----------------------------------------------------------------------------
+    def modules(self) -> dict[str, nn.Module]:
+        return {"target": self.target, "predictor": self.predictor}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "target": self.target.state_dict(),
+            "predictor": self.predictor.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "obs_norm": self.obs_norm.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.target.load_state_dict(state["target"])
+        self.predictor.load_state_dict(state["predictor"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.obs_norm.load_state_dict(state["obs_norm"])

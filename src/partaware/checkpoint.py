@@ -1,0 +1,89 @@
+"""Checkpoints: written atomically, the last K kept, loaded with ``weights_only=True``.
+
+A checkpoint is a dict of tensors and plain Python values only, so ``torch.load(weights_only=True)``
+reads it and a crafted file that would run code when unpickled is refused. Writes go to a temporary
+file that is fsynced and then renamed, so a crash mid-write leaves the previous checkpoint intact; a
+truncated or corrupt file is skipped on load, with a warning, in favour of the previous good one.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import re
+import sys
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+CKPT_DIR = "checkpoints"
+_NAME = re.compile(r"^ckpt-(\d{8})\.pt$")
+
+
+class CheckpointError(RuntimeError):
+    """No usable checkpoint, or one that does not belong to this run."""
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def checkpoint_paths(run_dir: Path) -> list[Path]:
+    """Checkpoints of a run, oldest first."""
+    folder = Path(run_dir) / CKPT_DIR
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if _NAME.match(p.name))
+
+
+def save_checkpoint(run_dir: Path, iteration: int, state: dict[str, Any], keep: int) -> Path:
+    folder = Path(run_dir) / CKPT_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    final = folder / f"ckpt-{iteration:08d}.pt"
+    tmp = final.with_suffix(".pt.tmp")
+    with open(tmp, "wb") as fh:
+        torch.save(state, fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, final)
+    _fsync_dir(folder)
+    for old in checkpoint_paths(run_dir)[:-keep]:
+        old.unlink(missing_ok=True)
+    return final
+
+
+def load_file(path: Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Load one checkpoint file safely. Raises :class:`CheckpointError` with the reason."""
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise CheckpointError(f"{path}: refused, it holds objects other than tensors and plain values "
+                              f"(weights_only load): {str(exc).splitlines()[0]}") from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
+        raise CheckpointError(f"{path}: unreadable (truncated or corrupt): {str(exc).splitlines()[0]}") from None
+    if not isinstance(state, dict) or "format" not in state:
+        raise CheckpointError(f"{path}: not a partaware checkpoint")
+    return state
+
+
+def load_latest(run_dir: Path, map_location: str | torch.device = "cpu") -> tuple[dict[str, Any], Path]:
+    """The newest checkpoint that loads; older ones are tried when a newer one is corrupt."""
+    paths = checkpoint_paths(run_dir)
+    if not paths:
+        raise CheckpointError(f"no checkpoint in {Path(run_dir) / CKPT_DIR}")
+    errors = []
+    for path in reversed(paths):
+        try:
+            return load_file(path, map_location), path
+        except CheckpointError as exc:
+            if "refused" in str(exc):
+                raise
+            errors.append(str(exc))
+            print(f"partaware: warning: {exc}; trying an older checkpoint", file=sys.stderr)
+    raise CheckpointError("no loadable checkpoint: " + "; ".join(errors))

@@ -1,0 +1,148 @@
+"""The ``partaware`` command line. Nothing else in the package parses arguments.
+
+Flags of ``train`` are generated from :class:`partaware.config.TrainConfig`, so a field's help text is
+its ``--help`` line and the default shown is the one default in config.py. Every user error prints
+one line ``partaware: error: ...`` and exits with status 2 before anything is created or changed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import shutil
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+from .config import ConfigError, TrainConfig, load_json, resolve, validate
+
+#: flags that may be changed when resuming (they do not change what the agent learns)
+RESUME_OVERRIDES = ("total_steps", "device", "progress", "torch_threads", "env_threads",
+                    "checkpoint_every", "keep_checkpoints")
+
+
+class UsageError(Exception):
+    """Bad input: printed as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, no usage dump
+        raise UsageError(message)
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _add_config_flags(parser: argparse.ArgumentParser) -> None:
+    for f in dataclasses.fields(TrainConfig):
+        type_name = str(f.type)
+        help_text = f.metadata.get("help", "")
+        kw: dict[str, Any] = {"default": argparse.SUPPRESS, "dest": f.name}
+        if type_name == "bool":
+            kw["action"] = argparse.BooleanOptionalAction
+            help_text += f" (default: {f.default})"
+        else:
+            kw["type"] = {"int": int, "float": float}.get(type_name.split(" |")[0], str)
+            kw["metavar"] = type_name.split(" |")[0].upper()
+            if "choices" in f.metadata:
+                kw["choices"] = f.metadata["choices"]
+                kw["metavar"] = "{" + ",".join(f.metadata["choices"]) + "}"
+            help_text += f" (default: {f.default})"
+        parser.add_argument(_flag(f.name), help=help_text, **kw)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="partaware", description="Part-aware exploration bonuses (attention IDM + "
+                     "discrete code + RND) on PPO, for ALE games.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    train = sub.add_parser("train", help="train PPO, PPO+RND or the paper's method",
+                           description="Train an agent. Writes a run directory with config.json, env.json, "
+                           "versions.json, metrics.jsonl, episodes.jsonl, tb/ (TensorBoard) and checkpoints/.",
+                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    train.add_argument("--resume", metavar="RUN_DIR", default=None,
+                       help="continue the run in RUN_DIR from its newest good checkpoint")
+    train.add_argument("--overwrite", action="store_true",
+                       help="delete an existing run directory first instead of refusing")
+    _add_config_flags(train)
+    return parser
+
+
+def _train(args: argparse.Namespace) -> int:
+    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig) if hasattr(args, f.name)}
+    if args.resume is not None:
+        run_dir = Path(args.resume)
+        if not (run_dir / "config.json").is_file():
+            raise UsageError(f"--resume {run_dir}: no config.json there; is it a partaware run directory?")
+        not_allowed = sorted(set(given) - set(RESUME_OVERRIDES) - {"run_dir"})
+        if not_allowed:
+            raise UsageError(f"--resume continues a run as it was configured; these flags would change it: "
+                             f"{', '.join(_flag(n) for n in not_allowed)} (allowed: "
+                             f"{', '.join(_flag(n) for n in RESUME_OVERRIDES)})")
+        try:
+            cfg = dataclasses.replace(load_json(run_dir / "config.json"), run_dir=str(run_dir),
+                                      **{k: v for k, v in given.items() if k in RESUME_OVERRIDES})
+        except (ConfigError, ValueError, TypeError) as exc:
+            raise UsageError(f"--resume {run_dir}: config.json is unreadable: {exc}") from None
+    else:
+        cfg = resolve(TrainConfig(**given))
+    validate(cfg)
+    from .envs import check_game
+
+    check_game(cfg.game)
+    run_dir = Path(cfg.run_dir)
+    if args.resume is None:
+        _check_run_dir(run_dir, args.overwrite)
+        if args.overwrite and run_dir.exists():
+            shutil.rmtree(run_dir)
+
+    from .checkpoint import CheckpointError
+    from .train import NonFiniteError, Trainer
+
+    try:
+        trainer = Trainer(cfg, resume=args.resume is not None)
+    except CheckpointError as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        row = trainer.train()
+    except NonFiniteError as exc:
+        print(f"partaware: error: {exc}; a debug checkpoint was saved in {run_dir}", file=sys.stderr)
+        return 1
+    ret = row.get("return_mean_100")
+    print(f"done: {trainer.global_step} steps, {trainer.iteration} updates, mean return of last 100 episodes "
+          f"{'n/a' if ret is None else f'{ret:.1f}'}; run directory {run_dir}")
+    return 0
+
+
+def _check_run_dir(run_dir: Path, overwrite: bool) -> None:
+    if run_dir.exists() and not run_dir.is_dir():
+        raise UsageError(f"run directory {run_dir} exists and is not a directory")
+    if run_dir.exists() and any(run_dir.iterdir()) and not overwrite:
+        raise UsageError(f"run directory {run_dir} already exists; pass --resume {run_dir} to continue it "
+                         "or --overwrite to replace it")
+    parent = run_dir
+    while not parent.exists():
+        parent = parent.parent
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"run directory {run_dir} cannot be created: {parent} is not writable")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        if args.command == "train":
+            return _train(args)
+        raise UsageError(f"unknown command {args.command}")
+    except (UsageError, ConfigError) as exc:
+        print(f"partaware: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("partaware: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""Typed configuration: one default per hyperparameter, the paper's presets, validation.
+
+Every hyperparameter has exactly one default, here. The CLI builds its flags from these fields (their
+``help`` metadata becomes ``--help``), a run saves the fully resolved config as JSON, and ``--resume``
+reads it back. Values the paper ties to a game family (Section V-E) default to ``None`` and are filled
+in from :data:`PRESETS` by :func:`resolve`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A user-facing configuration error; the CLI prints its message on one line and exits 2."""
+
+
+def _f(default: Any, help: str, **kw: Any) -> Any:
+    return field(default=default, metadata={"help": help, **kw})
+
+
+#: Section V-E: dense-reward games use gamma_E = gamma_I = 0.99 and entropy 0.01; sparse-reward
+#: games (Solaris, Montezuma's Revenge) gamma_E = 0.999, gamma_I = 0.99, entropy 0.001.
+PRESETS: dict[str, dict[str, float]] = {
+    "dense": {"gamma": 0.99, "int_gamma": 0.99, "ent_coef": 0.01},
+    "sparse": {"gamma": 0.999, "int_gamma": 0.99, "ent_coef": 0.001},
+}
+SPARSE_GAMES = ("Solaris", "MontezumaRevenge")
+
+BONUS_CHOICES = ("none", "rnd", "part-rnd", "soft-rnd", "feature-rnd", "fixed-feature-rnd")
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run needs. Names follow CleanRL where a reader will compare."""
+
+    # --- experiment -------------------------------------------------------------------------
+    game: str = _f("Seaquest", "ALE game: a short name (Seaquest, Qbert, Zaxxon, Hero, Solaris, "
+                   "MontezumaRevenge), any ALE/<Name>-v5 id, or SpriteMaze (synthetic, CPU-fast)")
+    bonus: str = _f("rnd", "exploration bonus", choices=BONUS_CHOICES)
+    seed: int = _f(1, "seed for Python, NumPy, torch and the environments")
+    total_steps: int = _f(50_000_000, "agent steps summed over all envs (one agent step = 4 frames)")
+    run_dir: str | None = _f(None, "run directory (default: runs/<game>-<bonus>-s<seed>)")
+    preset: str = _f("auto", "hyperparameter family of Section V-E; auto picks sparse for Solaris "
+                     "and MontezumaRevenge, dense otherwise", choices=("auto", "dense", "sparse"))
+
+    # --- environment (protocol.md, Section V-E) -----------------------------------------------
+    num_envs: int = _f(128, "parallel environments")
+    sticky_action_prob: float = _f(0.25, "probability that ALE repeats the previous action each frame")
+    frame_skip: int = _f(4, "frames per agent step; the observation max-pools the last two")
+    max_episode_steps: int = _f(4500, "episode cap in agent steps (4500 = 18,000 frames, as reference RND)")
+    env_threads: int = _f(0, "ALE emulator threads (0 = one per core)")
+
+    # --- PPO ----------------------------------------------------------------------------------
+    num_steps: int = _f(128, "rollout length per environment")
+    update_epochs: int = _f(4, "optimisation epochs per rollout")
+    num_minibatches: int = _f(4, "minibatches per epoch; num_envs*num_steps must divide by it")
+    learning_rate: float = _f(1e-4, "Adam learning rate of the policy")
+    anneal_lr: bool = _f(False, "anneal the policy learning rate linearly to 0 (paper: constant)")
+    clip_coef: float = _f(0.1, "PPO ratio clip")
+    clip_vloss: bool = _f(False, "clip the value loss like the policy ratio (reference RND: no)")
+    ent_coef: float | None = _f(None, "entropy coefficient (default from preset)")
+    vf_coef: float = _f(1.0, "value-loss coefficient (each head's loss is 0.5*MSE)")
+    max_grad_norm: float = _f(0.5, "global gradient-norm clip of the policy update (0 disables)")
+    gamma: float | None = _f(None, "extrinsic discount gamma_E (default from preset)")
+    int_gamma: float | None = _f(None, "intrinsic discount gamma_I (default from preset)")
+    gae_lambda: float = _f(0.95, "GAE lambda for both heads")
+    ext_coef: float = _f(2.0, "weight of the extrinsic advantage")
+    int_coef: float = _f(1.0, "weight of the intrinsic advantage")
+    norm_adv: bool = _f(True, "normalise the combined advantage per minibatch")
+    target_kl: float | None = _f(None, "stop the epoch loop early past this approx KL (off by default)")
+
+    # --- bonus (RND, Section V-C) -------------------------------------------------------------
+    bonus_lr: float = _f(1e-4, "Adam learning rate of the RND predictor")
+    update_proportion: float = _f(0.25, "share of each minibatch the RND predictor trains on")
+    obs_norm_init_iters: int = _f(50, "random-agent rollouts (of num_steps per env) that initialise "
+                                  "the observation normaliser before learning (reference: 50)")
+    obs_clip: float = _f(5.0, "normalised observations are clipped to [-obs_clip, obs_clip]")
+
+    # --- part-aware bonus (Section IV) --------------------------------------------------------
+    code_n: int = _f(1, "n of Eq. 13: cells of the attention map set to 1 in the code z")
+    idm_lr: float = _f(1e-3, "Adam learning rate of the attention inverse-dynamics model")
+    idm_input: str = _f("rgb160", "input of the IDM", choices=("rgb160", "gray84"))
+    code_fusion: str = _f("channel", "how z enters RND: channel = upsampled to 84x84 as a second "
+                          "input channel; concat = per-cell, joined to the conv features",
+                          choices=("channel", "concat"))
+    fixed_encoder: str | None = _f(None, "pretrained IDM checkpoint for fixed-feature-rnd")
+
+    # --- system -------------------------------------------------------------------------------
+    device: str = _f("auto", "torch device: auto, cpu, cuda, cuda:1, ...")
+    torch_threads: int = _f(0, "torch intra-op threads (0 = torch default)")
+    channels_last: bool = _f(True, "channels_last memory format for convolutions")
+    checkpoint_every: int = _f(10, "write a checkpoint every this many updates (and at the end)")
+    keep_checkpoints: int = _f(3, "how many recent checkpoints to keep")
+    progress: bool = _f(True, "show a progress bar")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ConfigError(f"unknown config keys {sorted(unknown)}")
+        return cls(**data)
+
+    # Derived sizes -------------------------------------------------------------------------
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.num_steps
+
+    @property
+    def minibatch_size(self) -> int:
+        return self.batch_size // self.num_minibatches
+
+    @property
+    def num_iterations(self) -> int:
+        return max(1, math.ceil(self.total_steps / self.batch_size))
+
+
+def preset_for(game: str) -> str:
+    short = game.removeprefix("ALE/").split("-")[0]
+    return "sparse" if short in SPARSE_GAMES else "dense"
+
+
+def resolve(cfg: TrainConfig) -> TrainConfig:
+    """Fill preset-dependent values and the default run directory; return a new config."""
+    preset = preset_for(cfg.game) if cfg.preset == "auto" else cfg.preset
+    values = {k: v for k, v in PRESETS[preset].items() if getattr(cfg, k) is None}
+    out = dataclasses.replace(cfg, preset=preset, **values)
+    if out.run_dir is None:
+        short = out.game.removeprefix("ALE/").split("-")[0]
+        out = dataclasses.replace(out, run_dir=str(Path("runs") / f"{short}-{out.bonus}-s{out.seed}"))
+    return out
+
+
+def validate(cfg: TrainConfig) -> None:
+    """Raise :class:`ConfigError` with a message that says how to fix the first problem found."""
+
+    def need(ok: bool, msg: str) -> None:
+        if not ok:
+            raise ConfigError(msg)
+
+    for name in ("num_envs", "num_steps", "update_epochs", "num_minibatches", "total_steps",
+                 "frame_skip", "max_episode_steps", "checkpoint_every", "keep_checkpoints"):
+        need(getattr(cfg, name) >= 1, f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
+    need(cfg.obs_norm_init_iters >= 0, "--obs-norm-init-iters must be >= 0")
+    need(cfg.batch_size % cfg.num_minibatches == 0,
+         f"num_envs*num_steps = {cfg.batch_size} does not divide into {cfg.num_minibatches} minibatches; "
+         "change --num-minibatches, --num-envs or --num-steps")
+    for name in ("learning_rate", "bonus_lr", "idm_lr"):
+        value = getattr(cfg, name)
+        need(math.isfinite(value) and value > 0, f"--{name.replace('_', '-')} must be > 0, got {value}")
+    need(0.0 <= cfg.sticky_action_prob <= 1.0, "--sticky-action-prob must be in [0, 1]")
+    need(0.0 < cfg.update_proportion <= 1.0, "--update-proportion must be in (0, 1]")
+    need(cfg.clip_coef > 0, "--clip-coef must be > 0")
+    need(0.0 <= cfg.gae_lambda <= 1.0, "--gae-lambda must be in [0, 1]")
+    for name in ("gamma", "int_gamma"):
+        value = getattr(cfg, name)
+        need(value is None or 0.0 <= value <= 1.0, f"--{name.replace('_', '-')} must be in [0, 1]")
+    need(cfg.ent_coef is None or cfg.ent_coef >= 0, "--ent-coef must be >= 0")
+    need(cfg.max_grad_norm >= 0, "--max-grad-norm must be >= 0")
+    need(cfg.obs_clip > 0, "--obs-clip must be > 0")
+    need(cfg.code_n >= 1, f"--code-n must be >= 1, got {cfg.code_n}")
+    need(cfg.bonus in BONUS_CHOICES, f"unknown bonus {cfg.bonus!r}; choose from {', '.join(BONUS_CHOICES)}")
+    need(cfg.torch_threads >= 0 and cfg.env_threads >= 0, "thread counts must be >= 0")
+    need(cfg.bonus != "fixed-feature-rnd" or cfg.fixed_encoder is not None,
+         "--bonus fixed-feature-rnd needs --fixed-encoder PATH (see `partaware pretrain-idm --help`)")
+
+
+def save_json(cfg: TrainConfig, path: Path) -> None:
+    path.write_text(json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + "\n")
+
+
+def load_json(path: Path) -> TrainConfig:
+    return TrainConfig.from_dict(json.loads(path.read_text()))

@@ -1,0 +1,187 @@
+"""Environments: the only module that knows ALE.
+
+Every environment the trainer sees follows :class:`VecEnv`: a batch of ``N`` environments stepped
+together, same-step autoreset (the observation returned on the step that ends an episode is already the
+first of the next one; the last one is in ``info["final_obs"]``), observations as a uint8 stack of four
+84x84 gray frames, and, when the attention IDM asks for it, a uint8 160x160 RGB frame of the newest
+step. Raw game scores come back as rewards; the learner clips them (protocol.md).
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .config import ConfigError, TrainConfig
+
+#: The paper's six games (Section V-A) by short name -> ALE ROM id.
+PAPER_GAMES = {
+    "Seaquest": "seaquest",
+    "Qbert": "qbert",
+    "Zaxxon": "zaxxon",
+    "Hero": "hero",
+    "Solaris": "solaris",
+    "MontezumaRevenge": "montezuma_revenge",
+}
+SYNTHETIC_GAMES = ("SpriteMaze",)
+
+
+class VecEnv(Protocol):
+    """The vector-environment interface of the trainer (ALE, SpriteMaze and the tests' fake env)."""
+
+    num_envs: int
+    num_actions: int
+    provides_rgb: bool
+
+    def reset(self, seed: int) -> np.ndarray:
+        """Reset every env, seeded from ``seed`` (ALE: env ``i`` gets ``seed + i``). Returns obs uint8 (N, 4, 84, 84)."""
+        ...
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        """Returns obs (N,4,84,84) uint8, raw reward (N,) float32, terminated (N,), truncated (N,), info."""
+        ...
+
+    def rgb(self) -> np.ndarray:
+        """The newest frame as uint8 (N, 3, 160, 160) RGB; only when ``provides_rgb``."""
+        ...
+
+    def settings(self) -> dict[str, Any]:
+        """Every setting that decides the environment's behaviour, resolved, JSON-serialisable."""
+        ...
+
+    def close(self) -> None: ...
+
+
+def _camel_to_snake(name: str) -> str:
+    return re.sub(r"(?<!^)(?=[A-Z])", "_", name).lower()
+
+
+def resolve_game(game: str) -> str:
+    """Map a short name (``Seaquest``), an id (``ALE/Seaquest-v5``) or a ROM id to the ALE ROM id.
+
+    Raises :class:`ConfigError` naming the paper's games when the ROM does not exist.
+    """
+    from ale_py import roms
+
+    name = game.removeprefix("ALE/")
+    name = re.sub(r"-v\d+$", "", name)
+    rom = PAPER_GAMES.get(name) or (name if name.islower() else _camel_to_snake(name))
+    if rom not in roms.get_all_rom_ids():
+        raise ConfigError(
+            f"unknown game {game!r}: use one of {', '.join(PAPER_GAMES)}, SpriteMaze, or an ALE/<Name>-v5 id"
+        )
+    return rom
+
+
+def check_game(game: str) -> None:
+    """Validate a game name without building anything (used before a run directory is created)."""
+    if game not in SYNTHETIC_GAMES:
+        resolve_game(game)
+
+
+class AtariVecEnv:
+    """ale-py's C++ ``AtariVectorEnv`` with the paper's protocol (protocol.md, Environment protocol).
+
+    ale-py's vector env emits one observation format. When RGB is needed for the IDM, we ask it for
+    the max-pooled native 210x160 RGB frame and derive both views ourselves on the CPU with torch:
+    the 84x84 gray stack (luminance, area resize; on average within about one gray level of ALE's own
+    gray frame) and the 160x160 RGB frame. Otherwise ALE does all preprocessing in C++.
+    """
+
+    def __init__(self, cfg: TrainConfig, with_rgb: bool = False) -> None:
+        from ale_py.vector_env import AtariVectorEnv
+
+        self.rom = resolve_game(cfg.game)
+        self.num_envs = cfg.num_envs
+        self.provides_rgb = with_rgb
+        # Every default of AtariVectorEnv that differs from the protocol is set explicitly here.
+        self._settings: dict[str, Any] = dict(
+            game=self.rom,
+            num_envs=cfg.num_envs,
+            num_threads=cfg.env_threads,
+            repeat_action_probability=cfg.sticky_action_prob,  # sticky actions, per emulator frame (v5)
+            frameskip=cfg.frame_skip,
+            maxpool=True,  # max over the last two frames of each skip
+            noop_max=0,  # no no-op starts (reference RND uses none)
+            use_fire_reset=False,
+            episodic_life=False,  # game over ends the episode, a lost life does not
+            life_loss_info=False,
+            reward_clipping=False,  # raw scores come back; the learner clips
+            max_num_frames_per_episode=cfg.max_episode_steps * cfg.frame_skip,  # counted in frames
+            full_action_space=False,
+            autoreset_mode="SameStep",
+        )
+        if with_rgb:
+            vector_kw = dict(grayscale=False, img_height=210, img_width=160, stack_num=1)
+        else:
+            vector_kw = dict(grayscale=True, img_height=84, img_width=84, stack_num=4)
+        self._settings.update(vector_kw)
+        self._env = AtariVectorEnv(**self._settings)
+        self.num_actions = int(self._env.single_action_space.n)
+        self.action_meanings = [a.name for a in self._env.ale.get_action_set()]
+        self._stack = np.zeros((self.num_envs, 4, 84, 84), dtype=np.uint8)
+        self._rgb = np.zeros((self.num_envs, 3, 160, 160), dtype=np.uint8)
+
+    def settings(self) -> dict[str, Any]:
+        import ale_py
+
+        out = dict(self._settings, backend="ale_py.vector_env.AtariVectorEnv",
+                   ale_py_version=ale_py.__version__, observation="4x84x84 gray uint8",
+                   rgb_for_idm=self.provides_rgb, sticky_variant="ALE per-frame repeat_action_probability",
+                   action_meanings=self.action_meanings)
+        if self.provides_rgb:
+            out["gray_from_rgb"] = "0.299R+0.587G+0.114B, area resize 210x160->84x84 (torch)"
+        return out
+
+    # -- RGB path -----------------------------------------------------------------------------
+    def _ingest_rgb(self, frames: np.ndarray, reset_mask: np.ndarray) -> np.ndarray:
+        """frames (N,1,210,160,3) -> updates the gray stack and the 160x160 RGB frame."""
+        rgb = torch.from_numpy(frames[:, 0]).permute(0, 3, 1, 2).float()  # (N,3,210,160)
+        gray = (rgb * _LUMA.view(1, 3, 1, 1)).sum(1, keepdim=True)
+        gray84 = F.interpolate(gray, size=(84, 84), mode="area").round_().clamp_(0, 255)
+        self._rgb[:] = F.interpolate(rgb, size=(160, 160), mode="area").round_().clamp_(0, 255).to(torch.uint8).numpy()
+        new = gray84.to(torch.uint8).numpy()[:, 0]
+        # Same as ALE's own stack: a reset clears the older frames to zero.
+        self._stack[:, :-1] = np.where(reset_mask[:, None, None, None], 0, self._stack[:, 1:])
+        self._stack[:, -1] = new
+        return self._stack.copy()
+
+    def reset(self, seed: int) -> np.ndarray:
+        obs, _ = self._env.reset(seed=int(seed))
+        if self.provides_rgb:
+            return self._ingest_rgb(obs, np.ones(self.num_envs, dtype=bool))
+        return obs
+
+    def step(self, actions: np.ndarray):
+        obs, reward, terminated, truncated, info = self._env.step(np.asarray(actions, dtype=np.int64))
+        if self.provides_rgb:
+            done = np.logical_or(terminated, truncated)
+            final_last = self._stack.copy()
+            obs = self._ingest_rgb(obs, done)
+            if done.any():
+                info = dict(info, final_obs=final_last)  # best effort: the stack before the last frame
+        return obs, reward.astype(np.float32), terminated, truncated, info
+
+    def rgb(self) -> np.ndarray:
+        if not self.provides_rgb:
+            raise RuntimeError("this env was built without RGB frames (with_rgb=False)")
+        return self._rgb
+
+    def close(self) -> None:
+        self._env.close()
+
+
+_LUMA = torch.tensor([0.299, 0.587, 0.114])
+
+
+def make_env(cfg: TrainConfig, with_rgb: bool = False) -> VecEnv:
+    """Build the vector env a config asks for."""
+    if cfg.game == "SpriteMaze":
+        from .maze import SpriteMazeVecEnv
+
+        return SpriteMazeVecEnv(num_envs=cfg.num_envs, max_episode_steps=cfg.max_episode_steps)
+    return AtariVecEnv(cfg, with_rgb=with_rgb)

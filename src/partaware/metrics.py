@@ -1,0 +1,131 @@
+"""Run logging: JSONL metrics (one row per update, one per episode) and TensorBoard.
+
+Both JSONL files are append-only and flushed per write; on resume they are cut back to the rows the
+checkpoint knew, and TensorBoard purges events past the checkpoint's step, so the logs continue with
+no gap and no duplicate.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+METRICS_FILE = "metrics.jsonl"
+EPISODES_FILE = "episodes.jsonl"
+
+
+def _truncate_lines(path: Path, keep: int) -> None:
+    if not path.exists():
+        return
+    with open(path, "rb") as fh:
+        lines = fh.readlines()
+    if len(lines) != keep:
+        with open(path, "wb") as fh:
+            fh.writelines(lines[:keep])
+
+
+def _clean(value: Any) -> Any:
+    if hasattr(value, "item"):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+class RunLogger:
+    def __init__(self, run_dir: Path, tensorboard: bool = True, resume: dict[str, int] | None = None):
+        self.run_dir = Path(run_dir)
+        self.rows = {"metrics": 0, "episodes": 0}
+        purge_step = None
+        if resume is not None:
+            self.rows = dict(resume["rows"])
+            _truncate_lines(self.run_dir / METRICS_FILE, self.rows["metrics"])
+            _truncate_lines(self.run_dir / EPISODES_FILE, self.rows["episodes"])
+            purge_step = resume["global_step"] + 1
+        self._metrics = open(self.run_dir / METRICS_FILE, "a")
+        self._episodes = open(self.run_dir / EPISODES_FILE, "a")
+        self.tb = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=purge_step)
+
+    def log_update(self, row: dict[str, Any]) -> None:
+        row = {k: _clean(v) for k, v in row.items()}
+        self._metrics.write(json.dumps(row) + "\n")
+        self._metrics.flush()
+        self.rows["metrics"] += 1
+        if self.tb is not None:
+            step = row["global_step"]
+            for key, value in row.items():
+                if key not in ("global_step", "iteration") and isinstance(value, (int, float)):
+                    self.tb.add_scalar(key, value, step)
+
+    def log_episode(self, row: dict[str, Any]) -> None:
+        self._episodes.write(json.dumps({k: _clean(v) for k, v in row.items()}) + "\n")
+        self.rows["episodes"] += 1
+        if self.tb is not None:
+            self.tb.add_scalar("episode/return", row["return"], row["global_step"])
+            self.tb.add_scalar("episode/length", row["length"], row["global_step"])
+
+    def flush(self) -> None:
+        self._episodes.flush()
+        if self.tb is not None:
+            self.tb.flush()
+
+    def state(self) -> dict[str, int]:
+        return dict(self.rows)
+
+    def close(self) -> None:
+        self.flush()
+        self._metrics.close()
+        self._episodes.close()
+        if self.tb is not None:
+            self.tb.close()
+
+
+class EpisodeTracker:
+    """Raw (unclipped) episode returns and lengths per env, and the last-100 window for the score."""
+
+    def __init__(self, num_envs: int, window: int = 100):
+        self.returns = np.zeros(num_envs, dtype=np.float64)
+        self.lengths = np.zeros(num_envs, dtype=np.int64)
+        self.recent: deque[float] = deque(maxlen=window)
+        self.total_episodes = 0
+
+    def step(self, rewards: np.ndarray, dones: np.ndarray) -> list[tuple[int, float, int]]:
+        """Add one step; returns (env, return, length) for each episode that ended on it."""
+        self.returns += rewards
+        self.lengths += 1
+        finished = []
+        for i in np.flatnonzero(dones):
+            finished.append((int(i), float(self.returns[i]), int(self.lengths[i])))
+            self.recent.append(float(self.returns[i]))
+            self.returns[i] = 0.0
+            self.lengths[i] = 0
+        self.total_episodes += len(finished)
+        return finished
+
+    @property
+    def mean_recent(self) -> float:
+        return float(np.mean(self.recent)) if self.recent else float("nan")
+
+    def state_dict(self, include_running: bool) -> dict[str, Any]:
+        state: dict[str, Any] = {"recent": list(self.recent), "total_episodes": self.total_episodes}
+        if include_running:  # only meaningful when the env state is restored too
+            state["returns"] = self.returns.tolist()
+            state["lengths"] = self.lengths.tolist()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.recent.clear()
+        self.recent.extend(state["recent"])
+        self.total_episodes = state["total_episodes"]
+        if "returns" in state:
+            self.returns[:] = state["returns"]
+            self.lengths[:] = state["lengths"]

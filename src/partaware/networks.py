@@ -1,0 +1,73 @@
+"""The policy network of reference RND (two value heads) and shared init helpers."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+def layer_init(layer: nn.Module, gain: float = math.sqrt(2), bias: float = 0.0) -> nn.Module:
+    """Orthogonal weights and constant bias, the PPO/RND convention."""
+    nn.init.orthogonal_(layer.weight, gain)
+    nn.init.constant_(layer.bias, bias)
+    return layer
+
+
+def nature_convs(in_channels: int, activation: type[nn.Module] = nn.ReLU) -> nn.Sequential:
+    """conv 32 8x8/4, conv 64 4x4/2, conv 64 3x3/1 on 84x84 -> 64x7x7 flattened (3,136 features)."""
+    return nn.Sequential(
+        layer_init(nn.Conv2d(in_channels, 32, 8, stride=4)), activation(),
+        layer_init(nn.Conv2d(32, 64, 4, stride=2)), activation(),
+        layer_init(nn.Conv2d(64, 64, 3, stride=1)), activation(),
+        nn.Flatten(),
+    )
+
+
+NATURE_FEATURES = 64 * 7 * 7
+
+
+def as_conv_input(x: torch.Tensor, channels_last: bool) -> torch.Tensor:
+    """Put a (B,C,H,W) float input in the memory format its convolutions run fastest in."""
+    return x.contiguous(memory_format=torch.channels_last) if channels_last else x
+
+
+def use_channels_last(module: nn.Module, enabled: bool) -> nn.Module:
+    """Switch a module's conv weights (and its ``channels_last`` input flag, if any) to NHWC."""
+    if enabled:
+        module.to(memory_format=torch.channels_last)
+    for sub in module.modules():
+        if hasattr(sub, "channels_last"):
+            sub.channels_last = enabled
+    return module
+
+
+class PolicyNet(nn.Module):
+    """Reference RND's policy: shared trunk, actor, extrinsic and intrinsic value heads.
+
+    Input: uint8 frames (B, 4, 84, 84), scaled by 1/255 inside (the policy sees unnormalised pixels,
+    only RND whitens its input).
+    """
+
+    def __init__(self, num_actions: int, in_channels: int = 4):
+        super().__init__()
+        self.trunk = nn.Sequential(
+            nature_convs(in_channels),
+            layer_init(nn.Linear(NATURE_FEATURES, 256)), nn.ReLU(),
+            layer_init(nn.Linear(256, 448)), nn.ReLU(),
+        )
+        self.extra_layer = nn.Sequential(layer_init(nn.Linear(448, 448), gain=0.1), nn.ReLU())
+        self.actor = nn.Sequential(
+            layer_init(nn.Linear(448, 448), gain=0.01), nn.ReLU(),
+            layer_init(nn.Linear(448, num_actions), gain=0.01),
+        )
+        self.critic_ext = layer_init(nn.Linear(448, 1), gain=0.01)
+        self.critic_int = layer_init(nn.Linear(448, 1), gain=0.01)
+        self.channels_last = False
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """obs (B,4,84,84) uint8 -> (logits (B,A), v_ext (B,), v_int (B,))."""
+        hidden = self.trunk(as_conv_input(obs.float() / 255.0, self.channels_last))
+        features = self.extra_layer(hidden) + hidden  # residual, as in reference RND
+        return self.actor(hidden), self.critic_ext(features).squeeze(-1), self.critic_int(features).squeeze(-1)

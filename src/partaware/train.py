@@ -1,0 +1,387 @@
+"""The training loop, top to bottom in the order of Algorithm 1 of the paper.
+
+    for each rollout:
+        for each step: a_t ~ pi(s_t); s_{t+1}, r_t ~ env            (1. rollout)
+        z_{t+1} from the IDM, b_t = bonus(s_{t+1}, z_{t+1})           (2. bonus)
+        advantages: episodic extrinsic GAE, non-episodic intrinsic    (3. advantages)
+        for each epoch and minibatch: PPO step, then bonus step       (4. optimise)
+        log, checkpoint                                               (5. record)
+
+Algorithm 1 scores b_t inside the step loop. The policy, IDM, predictor and normalisers are all
+frozen during a rollout, so scoring the whole rollout in one batch right after it gives the same
+numbers for less time; ``Bonus.score`` does that, and stores z_{t+1} as the bonus saw it.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import random
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from . import __version__
+from .advantages import gae
+from .bonus.registry import make_bonus, needs_rgb
+from .checkpoint import CheckpointError, load_latest, save_checkpoint
+from .config import TrainConfig, save_json
+from .envs import VecEnv, make_env
+from .metrics import EpisodeTracker, RunLogger
+from .networks import PolicyNet, use_channels_last
+from .normalize import IntrinsicRewardScaler
+from .ppo import act, ppo_step
+from .storage import Batch, Rollout, minibatches
+
+CHECKPOINT_FORMAT = 1
+
+
+class NonFiniteError(RuntimeError):
+    """A loss, gradient or bonus became NaN/inf; the run stops after saving a checkpoint."""
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def library_versions() -> dict[str, str]:
+    import ale_py
+    import gymnasium
+
+    return {"partaware": __version__, "python": platform.python_version(), "torch": torch.__version__,
+            "numpy": np.__version__, "gymnasium": gymnasium.__version__, "ale_py": ale_py.__version__,
+            "platform": platform.platform()}
+
+
+def rng_state() -> dict[str, Any]:
+    name, key, pos, has_gauss, cached = np.random.get_state()
+    # NumPy's key array is stored as a tensor so the checkpoint loads with weights_only=True.
+    state = {"python": random.getstate(), "torch": torch.get_rng_state(),
+             "numpy": {"name": name, "key": torch.from_numpy(key.astype(np.int64)), "pos": int(pos),
+                       "has_gauss": int(has_gauss), "cached_gaussian": float(cached)}}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    random.setstate(state["python"])
+    npy = state["numpy"]
+    np.random.set_state((npy["name"], npy["key"].numpy().astype(np.uint32), npy["pos"], npy["has_gauss"],
+                         npy["cached_gaussian"]))
+    torch.set_rng_state(state["torch"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+class _StopRequest:
+    """SIGTERM/SIGINT set a flag; the loop checkpoints at the end of the update and exits cleanly."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> "_StopRequest":
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            try:
+                self._previous[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread: leave signals alone
+                pass
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.signal is not None:  # a second signal: stop now
+            raise KeyboardInterrupt
+        self.signal = signum
+
+    def __exit__(self, *exc: Any) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+class Trainer:
+    """PPO (+ bonus) on a vector env. All learner state is an attribute, and :meth:`state_dict`
+    gathers every piece of it for checkpoints."""
+
+    def __init__(self, cfg: TrainConfig, env: VecEnv | None = None, resume: bool = False):
+        self.cfg = cfg
+        self.run_dir = Path(cfg.run_dir)
+        self.device = resolve_device(cfg.device)
+        if cfg.torch_threads:
+            torch.set_num_threads(cfg.torch_threads)
+        seed_everything(cfg.seed)
+
+        self.with_rgb = needs_rgb(cfg)
+        self.env = env if env is not None else make_env(cfg, with_rgb=self.with_rgb)
+        if self.with_rgb and not self.env.provides_rgb:
+            raise ValueError(f"bonus {cfg.bonus} needs RGB frames but the environment provides none")
+        self.num_actions = self.env.num_actions
+
+        self.policy = use_channels_last(PolicyNet(self.num_actions).to(self.device), cfg.channels_last)
+        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.learning_rate, eps=1e-5)
+        self.bonus = make_bonus(cfg, self.num_actions, self.device)
+        self.int_scaler = IntrinsicRewardScaler(cfg.int_gamma, cfg.num_envs, self.device)
+        self.episodes = EpisodeTracker(cfg.num_envs)
+        self.rollout = Rollout.allocate(cfg.num_steps, cfg.num_envs, self.with_rgb, self.device)
+        self.iteration = 0
+        self.global_step = 0
+        self.stats_initialised = False
+        self.obs: torch.Tensor | None = None
+
+        resume_state = None
+        if resume:
+            resume_state, path = load_latest(self.run_dir, map_location=self.device)
+            self._check_compatible(resume_state, path)
+        else:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            save_json(cfg, self.run_dir / "config.json")
+            (self.run_dir / "env.json").write_text(json.dumps(self.env.settings(), indent=2, default=str) + "\n")
+            (self.run_dir / "versions.json").write_text(json.dumps(library_versions(), indent=2) + "\n")
+        self.logger = RunLogger(self.run_dir, resume=None if resume_state is None else
+                                {"rows": resume_state["logger"], "global_step": resume_state["global_step"]})
+        if resume_state is not None:
+            self.load_state_dict(resume_state)
+        else:
+            self.obs = self._to_device(self.env.reset(seed=cfg.seed))
+
+    # ------------------------------------------------------------------------------------------
+    def _to_device(self, array: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(array)).to(self.device, non_blocking=True)
+
+    def _rgb(self) -> torch.Tensor:
+        return self._to_device(self.env.rgb())
+
+    def _check_compatible(self, state: dict[str, Any], path: Path) -> None:
+        saved = state["identity"]
+        mine = self.identity()
+        for key, value in mine.items():
+            if saved.get(key) != value:
+                raise CheckpointError(f"{path} was written for {key}={saved.get(key)!r}, "
+                                      f"this run has {key}={value!r}")
+
+    def identity(self) -> dict[str, Any]:
+        """What a checkpoint must agree with to be resumed here."""
+        return {"game": self.cfg.game, "bonus": self.cfg.bonus, "num_actions": self.num_actions,
+                "num_envs": self.cfg.num_envs}
+
+    # -- 0. observation statistics from a random agent (Section V-E) ----------------------------
+    def init_observation_stats(self) -> None:
+        """Step a uniform random agent for ``obs_norm_init_iters`` rollouts and fold its s_{t+1}
+        into the bonus's input statistics, one rollout-sized batch at a time."""
+        cfg = self.cfg
+        steps = cfg.obs_norm_init_iters * cfg.num_steps
+        if cfg.bonus == "none" or steps == 0:
+            self.stats_initialised = True
+            return
+        rng = np.random.default_rng(cfg.seed + 7919)
+        frames = torch.empty((cfg.num_steps, cfg.num_envs, 1, 84, 84), dtype=torch.uint8, device=self.device)
+        rgb = (torch.empty((cfg.num_steps, cfg.num_envs, 3, 160, 160), dtype=torch.uint8, device=self.device)
+               if self.with_rgb else None)
+        for start in self._progress(range(0, steps, cfg.num_steps), "obs-norm init", unit="rollout"):
+            for t in range(cfg.num_steps):
+                obs, *_ = self.env.step(rng.integers(0, self.num_actions, cfg.num_envs))
+                frames[t] = self._to_device(obs[:, -1:])
+                if rgb is not None:
+                    rgb[t] = self._rgb()
+            self.bonus.init_stats(frames.flatten(0, 1), None if rgb is None else rgb.flatten(0, 1))
+        # The random steps continue episodes the learner then inherits; restart them cleanly.
+        self.obs = self._to_device(self.env.reset(seed=cfg.seed))
+        self.stats_initialised = True
+
+    def _progress(self, iterable, desc: str, **kw: Any):
+        if not self.cfg.progress:
+            return iterable
+        from tqdm import tqdm
+
+        return tqdm(iterable, desc=desc, leave=False, dynamic_ncols=True, **kw)
+
+    # -- 1. rollout ---------------------------------------------------------------------------
+    @torch.no_grad()
+    def collect_rollout(self) -> list[dict[str, Any]]:
+        """Act and step for num_steps; returns the episodes that ended."""
+        cfg, ro = self.cfg, self.rollout
+        finished = []
+        for t in range(cfg.num_steps):
+            ro.obs[t] = self.obs
+            if ro.rgb is not None:
+                ro.rgb[t] = self._rgb()
+            action, logprob, v_ext, v_int = act(self.policy, self.obs)
+            next_obs, reward, terminated, truncated, _info = self.env.step(action.cpu().numpy())
+            done = np.logical_or(terminated, truncated)
+            ro.actions[t], ro.logprobs[t] = action, logprob
+            ro.ext_values[t], ro.int_values[t] = v_ext, v_int
+            ro.ext_rewards[t] = self._to_device(np.clip(reward, -1.0, 1.0))  # the learner clips
+            ro.dones[t] = self._to_device(done.astype(np.float32))
+            self.global_step += cfg.num_envs
+            for env_id, ret, length in self.episodes.step(reward, done):
+                finished.append({"global_step": self.global_step, "env": env_id, "return": ret, "length": length})
+            self.obs = self._to_device(next_obs)
+        ro.obs[cfg.num_steps] = self.obs
+        if ro.rgb is not None:
+            ro.rgb[cfg.num_steps] = self._rgb()
+        return finished
+
+    # -- 3. advantages ------------------------------------------------------------------------
+    @torch.no_grad()
+    def compute_batch(self) -> Batch:
+        cfg, ro = self.cfg, self.rollout
+        _, next_v_ext, next_v_int = self.policy(self.obs)
+        ext_adv, ext_ret = gae(ro.ext_rewards, ro.ext_values, next_v_ext, ro.dones, cfg.gamma, cfg.gae_lambda)
+        # Intrinsic returns are non-episodic: novelty does not end with a game over (reference RND).
+        int_adv, int_ret = gae(ro.int_rewards, ro.int_values, next_v_int, None, cfg.int_gamma, cfg.gae_lambda)
+        advantages = cfg.ext_coef * ext_adv + cfg.int_coef * int_adv
+        T, N = ro.num_steps, ro.num_envs
+        return Batch(
+            obs=ro.obs[:-1].flatten(0, 1), actions=ro.actions.flatten(), logprobs=ro.logprobs.flatten(),
+            advantages=advantages.flatten(), ext_returns=ext_ret.flatten(), int_returns=int_ret.flatten(),
+            ext_values=ro.ext_values.flatten(), int_values=ro.int_values.flatten(),
+            index=torch.arange(T * N, device=self.device),
+        )
+
+    # -- 4. optimise --------------------------------------------------------------------------
+    def optimise(self, batch: Batch) -> dict[str, float]:
+        cfg = self.cfg
+        if cfg.anneal_lr:
+            frac = 1.0 - self.iteration / cfg.num_iterations
+            self.optimizer.param_groups[0]["lr"] = frac * cfg.learning_rate
+        sums: dict[str, float] = {}
+        counts: dict[str, int] = {}
+        for _epoch in range(cfg.update_epochs):
+            approx_kl = 0.0
+            for mb_index in minibatches(cfg.batch_size, cfg.num_minibatches, self.device):
+                mb = batch[mb_index]
+                terms = ppo_step(self.policy, self.optimizer, mb, cfg)
+                terms.update(self.bonus.update(self.rollout, mb.index))  # same minibatch (Algorithm 1)
+                for key, value in terms.items():
+                    value = float(value)
+                    if not np.isfinite(value):
+                        raise NonFiniteError(f"{key} is {value} at step {self.global_step} "
+                                             f"(update {self.iteration})")
+                    sums[key] = sums.get(key, 0.0) + value
+                    counts[key] = counts.get(key, 0) + 1
+                approx_kl = float(terms["approx_kl"])
+            if cfg.target_kl is not None and approx_kl > cfg.target_kl:
+                break
+        return {f"loss/{k}": sums[k] / counts[k] for k in sums}
+
+    # -- the loop -----------------------------------------------------------------------------
+    def train(self) -> dict[str, Any]:
+        """Run to total_steps (or until SIGTERM/SIGINT). Returns the last metrics row."""
+        cfg = self.cfg
+        if not self.stats_initialised:
+            self.init_observation_stats()
+        last_row: dict[str, Any] = {}
+        bar = None
+        if cfg.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=cfg.num_iterations * cfg.batch_size, initial=self.global_step, unit="step",
+                       dynamic_ncols=True, desc=f"{cfg.game} {cfg.bonus}")
+        try:
+            with _StopRequest() as stop:
+                while self.iteration < cfg.num_iterations:
+                    start = time.perf_counter()
+                    # 1. Rollout: a_t ~ pi(s_t), s_{t+1}, r_t ~ env.
+                    finished = self.collect_rollout()
+                    rollout_time = time.perf_counter() - start
+                    # 2. Bonus b_t from (s_{t+1}, z_{t+1}), scaled once here for every bonus variant.
+                    raw_bonus = self.bonus.score(self.rollout)
+                    if not torch.isfinite(raw_bonus).all():
+                        raise NonFiniteError(f"bonus is non-finite at step {self.global_step}")
+                    self.rollout.int_rewards[:] = self.int_scaler(raw_bonus)
+                    # 3. Advantages: A = ext_coef * A_ext + int_coef * A_int.
+                    batch = self.compute_batch()
+                    # 4. Optimise: per epoch and minibatch, PPO then the bonus on the same samples.
+                    losses = self.optimise(batch)
+                    self.iteration += 1
+                    # 5. Record.
+                    elapsed = time.perf_counter() - start
+                    last_row = self._record(finished, raw_bonus, losses, elapsed, rollout_time)
+                    if bar is not None:
+                        bar.update(cfg.batch_size)
+                        bar.set_postfix(sps=f"{last_row['sps']:.0f}", ret100=f"{self.episodes.mean_recent:.1f}")
+                    if self.iteration % cfg.checkpoint_every == 0 or self.iteration == cfg.num_iterations:
+                        self.save()
+                    if stop.signal is not None:
+                        self.save()
+                        print(f"partaware: stopped by signal {stop.signal} at step {self.global_step}; "
+                              f"resume with: partaware train --resume {self.run_dir}", file=sys.stderr)
+                        break
+        except NonFiniteError:
+            self.save(debug=True)
+            raise
+        finally:
+            if bar is not None:
+                bar.close()
+            self.logger.close()
+        return last_row
+
+    def _record(self, finished: list[dict[str, Any]], raw_bonus: torch.Tensor, losses: dict[str, float],
+                elapsed: float, rollout_time: float) -> dict[str, Any]:
+        for episode in finished:
+            self.logger.log_episode(episode)
+        scaled = self.rollout.int_rewards
+        row: dict[str, Any] = {
+            "global_step": self.global_step, "iteration": self.iteration,
+            "sps": self.cfg.batch_size / elapsed, "rollout_sps": self.cfg.batch_size / rollout_time,
+            "episodes": len(finished),
+            "episode_return_mean": float(np.mean([e["return"] for e in finished])) if finished else None,
+            "episode_length_mean": float(np.mean([e["length"] for e in finished])) if finished else None,
+            "return_mean_100": self.episodes.mean_recent if self.episodes.recent else None,
+            "bonus/raw_mean": raw_bonus.mean().item(), "bonus/raw_std": raw_bonus.std().item(),
+            "bonus/raw_max": raw_bonus.max().item(), "bonus/scaled_mean": scaled.mean().item(),
+            "bonus/scaled_max": scaled.max().item(),
+            "ext_reward_mean": self.rollout.ext_rewards.mean().item(),
+            **losses, **self.bonus.diagnostics(self.rollout),
+        }
+        self.logger.log_update(row)
+        return row
+
+    # -- checkpoints --------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        env_state = self.env.get_state() if hasattr(self.env, "get_state") else None
+        self.logger.flush()
+        return {
+            "format": CHECKPOINT_FORMAT, "identity": self.identity(), "config": self.cfg.to_dict(),
+            "iteration": self.iteration, "global_step": self.global_step,
+            "stats_initialised": self.stats_initialised,
+            "policy": self.policy.state_dict(), "optimizer": self.optimizer.state_dict(),
+            "bonus": self.bonus.state_dict(), "int_scaler": self.int_scaler.state_dict(),
+            "episodes": self.episodes.state_dict(include_running=env_state is not None),
+            "rng": rng_state(), "logger": self.logger.state(),
+            "env_state": env_state, "obs": self.obs if env_state is not None else None,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.iteration, self.global_step = state["iteration"], state["global_step"]
+        self.stats_initialised = state["stats_initialised"]
+        self.policy.load_state_dict(state["policy"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.bonus.load_state_dict(state["bonus"])
+        self.int_scaler.load_state_dict(state["int_scaler"])
+        self.episodes.load_state_dict(state["episodes"])
+        if state["env_state"] is not None and hasattr(self.env, "set_state"):
+            self.env.set_state(state["env_state"])
+            self.obs = state["obs"].to(self.device)
+        else:
+            # ALE's vector env cannot save its state: the learner is exact, episodes restart.
+            self.obs = self._to_device(self.env.reset(seed=self.cfg.seed + self.iteration))
+        set_rng_state(state["rng"])
+
+    def save(self, debug: bool = False) -> Path:
+        keep = self.cfg.keep_checkpoints + (1 if debug else 0)
+        return save_checkpoint(self.run_dir, self.iteration, self.state_dict(), keep)
+

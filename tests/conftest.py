@@ -1,0 +1,109 @@
+"""Shared fixtures: a fast, seedable fake vector env with saveable state, and tiny configs."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from partaware.config import TrainConfig, resolve
+
+torch.set_num_threads(1)
+
+
+class FakeVecEnv:
+    """A VecEnv stand-in: a bright 4x4 block that the actions move over a noisy 84x84 background.
+
+    Rewards of 1 when the block reaches the right edge; episodes end there or after ``max_len`` steps.
+    Deterministic under ``reset(seed)``; ``get_state``/``set_state`` make it resumable bit for bit.
+    """
+
+    num_actions = 5
+    provides_rgb = True
+
+    def __init__(self, num_envs: int, max_len: int = 40):
+        self.num_envs = num_envs
+        self.max_len = max_len
+        self.background = np.random.default_rng(0).integers(0, 60, (84, 84), dtype=np.uint8)
+        self.rng = np.random.default_rng(0)
+        self.pos = np.zeros((num_envs, 2), dtype=np.int64)
+        self.t = np.zeros(num_envs, dtype=np.int64)
+        self.stack = np.zeros((num_envs, 4, 84, 84), dtype=np.uint8)
+
+    def _frame(self) -> np.ndarray:
+        frames = np.repeat(self.background[None], self.num_envs, 0)
+        for i, (r, c) in enumerate(self.pos):
+            frames[i, r:r + 4, c:c + 4] = 255
+        noise = self.rng.integers(0, 8, frames.shape, dtype=np.uint8)
+        return frames + noise
+
+    def reset(self, seed: int) -> np.ndarray:
+        self.rng = np.random.default_rng(seed)
+        self.pos = self.rng.integers(10, 70, (self.num_envs, 2))
+        self.t[:] = 0
+        self.stack[:] = 0
+        self.stack[:, -1] = self._frame()
+        return self.stack.copy()
+
+    def step(self, actions: np.ndarray):
+        moves = np.array([[0, 0], [-3, 0], [3, 0], [0, -3], [0, 3]])
+        self.pos = np.clip(self.pos + moves[np.asarray(actions)], 0, 80)
+        self.t += 1
+        reward = (self.pos[:, 1] >= 78).astype(np.float32) * 3.0  # raw score > 1 to exercise clipping
+        terminated = self.pos[:, 1] >= 78
+        truncated = (self.t >= self.max_len) & ~terminated
+        done = terminated | truncated
+        frame = self._frame()
+        self.stack[:, :-1] = self.stack[:, 1:]
+        self.stack[:, -1] = frame
+        info = {}
+        if done.any():
+            info["final_obs"] = self.stack.copy()
+            idx = np.flatnonzero(done)
+            self.pos[idx] = self.rng.integers(10, 70, (len(idx), 2))
+            self.t[idx] = 0
+            self.stack[idx] = 0
+            self.stack[idx, -1] = self._frame()[idx]
+        return self.stack.copy(), reward, terminated, truncated, info
+
+    def rgb(self) -> np.ndarray:
+        gray = self.stack[:, -1]
+        big = np.kron(gray, np.ones((2, 2), dtype=np.uint8))[:, :160, :160]
+        return np.repeat(big[:, None], 3, 1)
+
+    def settings(self) -> dict:
+        return {"fake": True, "num_envs": self.num_envs, "max_len": self.max_len}
+
+    def get_state(self) -> dict:
+        return {"rng": self.rng.bit_generator.state, "pos": torch.from_numpy(self.pos.copy()),
+                "t": torch.from_numpy(self.t.copy()), "stack": torch.from_numpy(self.stack.copy())}
+
+    def set_state(self, state: dict) -> None:
+        self.rng = np.random.default_rng()
+        self.rng.bit_generator.state = state["rng"]
+        self.pos = state["pos"].numpy().copy()
+        self.t = state["t"].numpy().copy()
+        self.stack = state["stack"].numpy().copy()
+
+    def close(self) -> None:
+        pass
+
+
+@pytest.fixture
+def fake_env_cls():
+    return FakeVecEnv
+
+
+def tiny_config(tmp_path: Path, **changes) -> TrainConfig:
+    base = TrainConfig(game="Seaquest", bonus="rnd", num_envs=4, num_steps=16, num_minibatches=2,
+                       update_epochs=2, total_steps=4 * 16 * 3, obs_norm_init_iters=1,
+                       run_dir=str(tmp_path / "run"), progress=False, checkpoint_every=1, seed=3)
+    return resolve(dataclasses.replace(base, **changes))
+
+
+@pytest.fixture
+def tiny_cfg(tmp_path):
+    return lambda **changes: tiny_config(tmp_path, **changes)
