@@ -87,3 +87,13 @@ def load_latest(run_dir: Path, map_location: str | torch.device = "cpu") -> tupl
             errors.append(str(exc))
             print(f"partaware: warning: {exc}; trying an older checkpoint", file=sys.stderr)
     raise CheckpointError("no loadable checkpoint: " + "; ".join(errors))
+
+
+def load_any(path: Path, map_location: str | torch.device = "cpu") -> tuple[dict[str, Any], Path]:
+    """A run directory (its newest good checkpoint) or one checkpoint file."""
+    path = Path(path)
+    if path.is_dir():
+        return load_latest(path, map_location)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such run directory or checkpoint file")
+    return load_file(path, map_location), path

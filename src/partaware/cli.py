@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -27,6 +28,11 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args: Any, **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        # Let "-1e-4" be read as a (bad) value, not as an unknown option, so validation can say why.
+        self._negative_number_matcher = re.compile(r"^-\d+$|^-\d*\.?\d+(e[-+]?\d+)?$")
+
     def error(self, message: str) -> None:  # one line, no usage dump
         raise UsageError(message)
 
@@ -67,7 +73,81 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--overwrite", action="store_true",
                        help="delete an existing run directory first instead of refusing")
     _add_config_flags(train)
+
+    att = sub.add_parser("attention", help="draw frames, attention maps and codes of a trained IDM (Fig. 7a-c)",
+                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    att.add_argument("path", metavar="RUN_DIR_OR_CHECKPOINT", help="a run directory or a checkpoint file")
+    att.add_argument("--out", default="attention.png", help="PNG file to write")
+    att.add_argument("--frames", type=int, default=4, help="how many frames to show")
+    att.add_argument("--code-n", type=int, default=None, help="n of the code z (default: the run's)")
+    att.add_argument("--seed", type=int, default=0, help="seed of the environment the agent plays")
+    att.add_argument("--device", default="cpu", help="torch device")
+
+    pre = sub.add_parser("pretrain-idm", help="pretrain an IDM on a trained agent's transitions for "
+                         "--bonus fixed-feature-rnd (Fig. 2)", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    pre.add_argument("path", metavar="RUN_DIR_OR_CHECKPOINT", help="the trained agent whose transitions to gather")
+    pre.add_argument("--out", required=True, help="file to write the pretrained IDM to (.pt)")
+    pre.add_argument("--transitions", type=int, default=40_000, help="(o_t, a_t, o_t+1) triples to gather "
+                     "(Table I of the paper uses about 40,000)")
+    pre.add_argument("--num-envs", type=int, default=16, help="parallel environments while gathering")
+    pre.add_argument("--idm-input", choices=("rgb160", "gray84"), default=None, help="IDM input (default: the run's)")
+    pre.add_argument("--idm-lr", type=float, default=1e-3, help="Adam learning rate")
+    pre.add_argument("--epochs", type=int, default=5, help="passes over the gathered data")
+    pre.add_argument("--batch-size", type=int, default=256, help="minibatch size")
+    pre.add_argument("--seed", type=int, default=0, help="seed of the environments and of training")
+    pre.add_argument("--device", default="cpu", help="torch device")
+    pre.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
     return parser
+
+
+def _attention(args: argparse.Namespace) -> int:
+    from .checkpoint import CheckpointError
+    from .figures import attention_figure
+
+    if args.frames < 1:
+        raise UsageError("--frames must be >= 1")
+    if args.code_n is not None and not 1 <= args.code_n <= 49:
+        raise UsageError(f"--code-n must be between 1 and the 49 cells of the attention map, got {args.code_n}")
+    if not args.out.endswith(".png"):
+        raise UsageError(f"--out {args.out}: write a .png file")
+    try:
+        info = attention_figure(Path(args.path), Path(args.out), args.frames, args.code_n, seed=args.seed,
+                                device=args.device)
+    except CheckpointError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"wrote {info['out']}: {info['frames']} frames, n={info['code_n']}, from {info['checkpoint']}")
+    return 0
+
+
+def _pretrain_idm(args: argparse.Namespace) -> int:
+    import torch
+
+    from .bonus.attention import AttentionIDM
+    from .checkpoint import CheckpointError
+    from .pretrain import gather_transitions, load_agent, save_pretrained, train_idm
+
+    for name in ("transitions", "num_envs", "epochs", "batch_size"):
+        if getattr(args, name) < 1:
+            raise UsageError(f"--{name.replace('_', '-')} must be >= 1")
+    if not args.idm_lr > 0:
+        raise UsageError("--idm-lr must be > 0")
+    out = Path(args.out)
+    if out.exists():
+        raise UsageError(f"{out} exists; choose another --out")
+    device = torch.device(args.device)
+    try:
+        cfg, state, ckpt = load_agent(Path(args.path), device)
+    except CheckpointError as exc:
+        raise UsageError(str(exc)) from None
+    idm_input = args.idm_input or cfg.idm_input
+    torch.manual_seed(args.seed)
+    data = gather_transitions(cfg, state["policy"], idm_input, args.transitions, args.num_envs, args.seed, device)
+    idm = AttentionIDM(state["identity"]["num_actions"], idm_input).to(device)
+    result = train_idm(idm, data, args.epochs, args.idm_lr, args.batch_size, device, seed=args.seed,
+                       progress=args.progress)
+    save_pretrained(idm, out, {"game": cfg.game, "source": str(ckpt), **result})
+    print(f"wrote {out}: {result['transitions']} transitions, held-out accuracy {result['heldout_accuracy']:.3f}")
+    return 0
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -133,8 +213,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
-        if args.command == "train":
-            return _train(args)
+        commands = {"train": _train, "attention": _attention, "pretrain-idm": _pretrain_idm}
+        if args.command in commands:
+            return commands[args.command](args)
         raise UsageError(f"unknown command {args.command}")
     except (UsageError, ConfigError) as exc:
         print(f"partaware: error: {exc}", file=sys.stderr)

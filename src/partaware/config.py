@@ -32,6 +32,9 @@ PRESETS: dict[str, dict[str, float]] = {
 }
 SPARSE_GAMES = ("Solaris", "MontezumaRevenge")
 
+#: cells of the attention IDM's 7x7 map (bonus/attention.py); n of Eq. 13 cannot exceed it
+ATTENTION_CELLS = 49
+
 BONUS_CHOICES = ("none", "rnd", "part-rnd", "soft-rnd", "feature-rnd", "fixed-feature-rnd")
 
 
@@ -168,6 +171,8 @@ def validate(cfg: TrainConfig) -> None:
     need(cfg.max_grad_norm >= 0, "--max-grad-norm must be >= 0")
     need(cfg.obs_clip > 0, "--obs-clip must be > 0")
     need(cfg.code_n >= 1, f"--code-n must be >= 1, got {cfg.code_n}")
+    need(cfg.code_n <= ATTENTION_CELLS,
+         f"--code-n {cfg.code_n} is larger than the {ATTENTION_CELLS} cells of the 7x7 attention map")
     need(cfg.bonus in BONUS_CHOICES, f"unknown bonus {cfg.bonus!r}; choose from {', '.join(BONUS_CHOICES)}")
     need(cfg.torch_threads >= 0 and cfg.env_threads >= 0, "thread counts must be >= 0")
     need(cfg.bonus != "fixed-feature-rnd" or cfg.fixed_encoder is not None,

@@ -53,8 +53,24 @@ def _encoder(input_kind: str, channels: int) -> nn.Sequential:
     return nn.Sequential(*mods)
 
 
+def _receptive_fields(convs: list[nn.Conv2d], n_out: int) -> tuple[tuple[int, int], ...]:
+    """Inclusive pixel interval [first, last] that each output cell sees along one axis.
+
+    Intervals can reach outside the image where a layer pads. They overlap heavily (e.g. gray84:
+    cell j sees pixels [8j, 8j + 35]), so they do NOT tile the frame into equal blocks.
+    """
+    first, size, jump = 0, 1, 1
+    for conv in convs:
+        first -= conv.padding[0] * jump
+        size += (conv.kernel_size[0] - 1) * jump
+        jump *= conv.stride[0]
+    return tuple((first + j * jump, first + j * jump + size - 1) for j in range(n_out))
+
+
 class AttentionIDM(nn.Module):
     """Attention inverse-dynamics model: h_e (Eq. 8), h_cls (Eq. 9), h_a (Eq. 10-12).
+
+    ``cell_receptive_fields[j]`` is the inclusive pixel interval seen by map row/column j.
 
     Args:
         num_actions: size A of the discrete action space.
@@ -77,6 +93,10 @@ class AttentionIDM(nn.Module):
 
         # Eq. 8: f_t = h_e(s_t), a (C, 7, 7) convolutional feature map.
         self.encoder = _encoder(input_kind, channels)
+        # Pixels seen by map row/column j (same along both axes); for interpreting m and z.
+        self.cell_receptive_fields = _receptive_fields(
+            [mod for mod in self.encoder if isinstance(mod, nn.Conv2d)], self.map_size[0]
+        )
         # Eq. 9: e_{t+1} = h_cls([f_{t+1}, f_{t+1} - f_t]), one action score vector per cell.
         self.classifier = nn.Sequential(
             nn.Conv2d(2 * channels, 256, kernel_size=1),

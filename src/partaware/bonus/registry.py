@@ -25,7 +25,7 @@ def register(name: str) -> Callable[[type[Bonus]], type[Bonus]]:
 
 def _load_builtin() -> None:
     # Importing the modules runs their @register decorators.
-    from . import rnd  # noqa: F401
+    from . import part_rnd, rnd  # noqa: F401
 
 
 def available() -> list[str]:

@@ -1,0 +1,61 @@
+"""The ALE layer: game names, the resolved protocol, both observation paths."""
+
+import numpy as np
+import pytest
+
+from partaware.config import ConfigError
+from partaware.envs import AtariVecEnv, resolve_game
+from conftest import tiny_config
+
+
+@pytest.mark.parametrize("name,rom", [("Seaquest", "seaquest"), ("MontezumaRevenge", "montezuma_revenge"),
+                                      ("ALE/Qbert-v5", "qbert"), ("ALE/MsPacman-v5", "ms_pacman"),
+                                      ("hero", "hero")])
+def test_resolve_game(name, rom):
+    assert resolve_game(name) == rom
+
+
+def test_unknown_game_names_the_choices():
+    with pytest.raises(ConfigError, match="Seaquest"):
+        resolve_game("Pong3000")
+
+
+@pytest.mark.ale
+def test_protocol_settings_are_explicit(tmp_path):
+    env = AtariVecEnv(tiny_config(tmp_path, num_envs=2))
+    s = env.settings()
+    assert s["repeat_action_probability"] == 0.25
+    assert s["frameskip"] == 4 and s["maxpool"] is True
+    assert s["noop_max"] == 0 and s["use_fire_reset"] is False
+    assert s["episodic_life"] is False and s["reward_clipping"] is False
+    assert s["max_num_frames_per_episode"] == 18000
+    obs = env.reset(seed=0)
+    assert obs.shape == (2, 4, 84, 84) and obs.dtype == np.uint8
+    env.close()
+
+
+@pytest.mark.ale
+def test_rgb_path_gives_both_views_close_to_ale_gray(tmp_path):
+    cfg = tiny_config(tmp_path, num_envs=2)
+    gray_env, rgb_env = AtariVecEnv(cfg), AtariVecEnv(cfg, with_rgb=True)
+    g, r = gray_env.reset(seed=5), rgb_env.reset(seed=5)
+    assert r.shape == (2, 4, 84, 84) and rgb_env.rgb().shape == (2, 3, 160, 160)
+    assert (r[:, :3] == 0).all()  # a reset clears the older frames, as ALE's own stack does
+    actions = np.zeros(2, dtype=np.int64)
+    for _ in range(20):
+        g, *_ = gray_env.step(actions)
+        r, *_ = rgb_env.step(actions)
+    # Same emulator, same seed: our gray frame is ALE's within a few gray levels on average.
+    assert np.abs(g.astype(float) - r.astype(float)).mean() < 4.0
+    gray_env.close()
+    rgb_env.close()
+
+
+@pytest.mark.ale
+def test_episode_cap_truncates(tmp_path):
+    env = AtariVecEnv(tiny_config(tmp_path, num_envs=2, max_episode_steps=25))
+    env.reset(seed=0)
+    for t in range(25):
+        _, _, term, trunc, _ = env.step(np.zeros(2, dtype=np.int64))
+    assert trunc.all() and not term.any()
+    env.close()
