@@ -34,6 +34,43 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def pack_numpy(obj: Any) -> Any:
+    """Turn NumPy arrays and scalars inside dicts/lists/tuples into tensors and Python numbers, so an
+    environment's state can go into a weights_only checkpoint; :func:`unpack_numpy` undoes it."""
+    import numpy as np
+
+    if isinstance(obj, np.ndarray):
+        return {"__ndarray__": torch.from_numpy(np.ascontiguousarray(obj))}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, dict):
+        return {k: pack_numpy(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(pack_numpy(v) for v in obj)
+    return obj
+
+
+def unpack_numpy(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        if set(obj) == {"__ndarray__"}:
+            return obj["__ndarray__"].numpy().copy()
+        return {k: unpack_numpy(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(unpack_numpy(v) for v in obj)
+    return obj
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write a small text file so that a crash leaves either the old or the new content."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
 def checkpoint_paths(run_dir: Path) -> list[Path]:
     """Checkpoints of a run, oldest first."""
     folder = Path(run_dir) / CKPT_DIR

@@ -205,6 +205,8 @@ def _check_run_dir(run_dir: Path, overwrite: bool) -> None:
     parent = run_dir
     while not parent.exists():
         parent = parent.parent
+    if not parent.is_dir():
+        raise UsageError(f"run directory {run_dir} cannot be created: {parent} is a file")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise UsageError(f"run directory {run_dir} cannot be created: {parent} is not writable")
 

@@ -88,6 +88,8 @@ class TrainConfig:
     # --- part-aware bonus (Section IV) --------------------------------------------------------
     code_n: int = _f(1, "n of Eq. 13: cells of the attention map set to 1 in the code z")
     idm_lr: float = _f(1e-3, "Adam learning rate of the attention inverse-dynamics model")
+    idm_update_proportion: float = _f(0.25, "share of each minibatch the IDM trains on (our choice, like "
+                                      "RND's update_proportion; the IDM costs ~2 RND predictors per sample)")
     idm_input: str = _f("rgb160", "input of the IDM", choices=("rgb160", "gray84"))
     code_fusion: str = _f("channel", "how z enters RND: channel = upsampled to 84x84 as a second "
                           "input channel; concat = per-cell, joined to the conv features",
@@ -162,6 +164,7 @@ def validate(cfg: TrainConfig) -> None:
         need(math.isfinite(value) and value > 0, f"--{name.replace('_', '-')} must be > 0, got {value}")
     need(0.0 <= cfg.sticky_action_prob <= 1.0, "--sticky-action-prob must be in [0, 1]")
     need(0.0 < cfg.update_proportion <= 1.0, "--update-proportion must be in (0, 1]")
+    need(0.0 < cfg.idm_update_proportion <= 1.0, "--idm-update-proportion must be in (0, 1]")
     need(cfg.clip_coef > 0, "--clip-coef must be > 0")
     need(0.0 <= cfg.gae_lambda <= 1.0, "--gae-lambda must be in [0, 1]")
     for name in ("gamma", "int_gamma"):
@@ -180,7 +183,9 @@ def validate(cfg: TrainConfig) -> None:
 
 
 def save_json(cfg: TrainConfig, path: Path) -> None:
-    path.write_text(json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + "\n")
+    from .checkpoint import write_text_atomic
+
+    write_text_atomic(path, json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + "\n")
 
 
 def load_json(path: Path) -> TrainConfig:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
 from collections import deque
 from pathlib import Path
 from typing import Any
@@ -24,9 +26,13 @@ def _truncate_lines(path: Path, keep: int) -> None:
         return
     with open(path, "rb") as fh:
         lines = fh.readlines()
-    if len(lines) != keep:
-        with open(path, "wb") as fh:
+    if len(lines) < keep:
+        raise RuntimeError(f"{path} has {len(lines)} rows but the checkpoint recorded {keep}")
+    if len(lines) != keep:  # rows written after the checkpoint (or a half-written last row)
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as fh:
             fh.writelines(lines[:keep])
+        os.replace(tmp, path)
 
 
 def _clean(value: Any) -> Any:
@@ -44,9 +50,11 @@ class RunLogger:
         purge_step = None
         if resume is not None:
             self.rows = dict(resume["rows"])
-            _truncate_lines(self.run_dir / METRICS_FILE, self.rows["metrics"])
-            _truncate_lines(self.run_dir / EPISODES_FILE, self.rows["episodes"])
             purge_step = resume["global_step"] + 1
+        elif (self.run_dir / "tb").exists():  # a fresh start in a directory a killed run left behind
+            shutil.rmtree(self.run_dir / "tb")
+        _truncate_lines(self.run_dir / METRICS_FILE, self.rows["metrics"])
+        _truncate_lines(self.run_dir / EPISODES_FILE, self.rows["episodes"])
         self._metrics = open(self.run_dir / METRICS_FILE, "a")
         self._episodes = open(self.run_dir / EPISODES_FILE, "a")
         self.tb = None

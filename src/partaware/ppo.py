@@ -11,10 +11,16 @@ from .networks import PolicyNet
 from .storage import Batch
 
 
+class NonFiniteError(FloatingPointError):
+    """A loss, gradient, bonus or policy output became NaN/inf; the run stops after saving a checkpoint."""
+
+
 @torch.no_grad()
 def act(policy: PolicyNet, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Sample actions for a batch of states. obs (N,4,84,84) uint8 -> action, logprob, v_ext, v_int (N,)."""
     logits, v_ext, v_int = policy(obs)
+    if not torch.isfinite(logits).all():
+        raise NonFiniteError("policy logits are non-finite")
     dist = Categorical(logits=logits)
     action = dist.sample()
     return action, dist.log_prob(action), v_ext, v_int

@@ -29,20 +29,17 @@ import torch
 from . import __version__
 from .advantages import gae
 from .bonus.registry import make_bonus, needs_rgb
-from .checkpoint import CheckpointError, load_latest, save_checkpoint
+from .checkpoint import (CheckpointError, checkpoint_paths, load_latest, pack_numpy, save_checkpoint, unpack_numpy,
+                         write_text_atomic)
 from .config import TrainConfig, save_json
 from .envs import VecEnv, make_env
 from .metrics import EpisodeTracker, RunLogger
 from .networks import PolicyNet, use_channels_last
 from .normalize import IntrinsicRewardScaler
-from .ppo import act, ppo_step
+from .ppo import NonFiniteError, act, ppo_step
 from .storage import Batch, Rollout, minibatches
 
 CHECKPOINT_FORMAT = 1
-
-
-class NonFiniteError(RuntimeError):
-    """A loss, gradient or bonus became NaN/inf; the run stops after saving a checkpoint."""
 
 
 def resolve_device(name: str) -> torch.device:
@@ -142,14 +139,17 @@ class Trainer:
         self.obs: torch.Tensor | None = None
 
         resume_state = None
-        if resume:
+        if resume and checkpoint_paths(self.run_dir):
             resume_state, path = load_latest(self.run_dir, map_location=self.device)
             self._check_compatible(resume_state, path)
-        else:
+        elif resume:  # killed before its first checkpoint: nothing to keep, start it again
+            print(f"partaware: warning: no checkpoint in {self.run_dir} yet; starting the run from the beginning",
+                  file=sys.stderr)
+        if resume_state is None:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             save_json(cfg, self.run_dir / "config.json")
-            (self.run_dir / "env.json").write_text(json.dumps(self.env.settings(), indent=2, default=str) + "\n")
-            (self.run_dir / "versions.json").write_text(json.dumps(library_versions(), indent=2) + "\n")
+            write_text_atomic(self.run_dir / "env.json", json.dumps(self.env.settings(), indent=2, default=str) + "\n")
+            write_text_atomic(self.run_dir / "versions.json", json.dumps(library_versions(), indent=2) + "\n")
         self.logger = RunLogger(self.run_dir, resume=None if resume_state is None else
                                 {"rows": resume_state["logger"], "global_step": resume_state["global_step"]})
         if resume_state is not None:
@@ -218,7 +218,10 @@ class Trainer:
             ro.obs[t] = self.obs
             if ro.rgb is not None:
                 ro.rgb[t] = self._rgb()
-            action, logprob, v_ext, v_int = act(self.policy, self.obs)
+            try:
+                action, logprob, v_ext, v_int = act(self.policy, self.obs)
+            except NonFiniteError as exc:
+                raise NonFiniteError(f"{exc} at step {self.global_step} (update {self.iteration})") from None
             next_obs, reward, terminated, truncated, _info = self.env.step(action.cpu().numpy())
             done = np.logical_or(terminated, truncated)
             ro.actions[t], ro.logprobs[t] = action, logprob
@@ -352,7 +355,7 @@ class Trainer:
 
     # -- checkpoints --------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        env_state = self.env.get_state() if hasattr(self.env, "get_state") else None
+        env_state = pack_numpy(self.env.get_state()) if hasattr(self.env, "get_state") else None
         self.logger.flush()
         return {
             "format": CHECKPOINT_FORMAT, "identity": self.identity(), "config": self.cfg.to_dict(),
@@ -374,7 +377,7 @@ class Trainer:
         self.int_scaler.load_state_dict(state["int_scaler"])
         self.episodes.load_state_dict(state["episodes"])
         if state["env_state"] is not None and hasattr(self.env, "set_state"):
-            self.env.set_state(state["env_state"])
+            self.env.set_state(unpack_numpy(state["env_state"]))
             self.obs = state["obs"].to(self.device)
         else:
             # ALE's vector env cannot save its state: the learner is exact, episodes restart.

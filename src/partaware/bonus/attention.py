@@ -232,4 +232,4 @@ def code_change_fraction(old: torch.Tensor, new: torch.Tensor) -> float:
         raise ValueError(f"codes have different shapes: {tuple(old.shape)} vs {tuple(new.shape)}")
     if old.numel() == 0:
         return 0.0
-    return (old.detach() != new.detach()).float().mean().item()
+    return (old.detach() != new.detach()).sum().item() / old.numel()

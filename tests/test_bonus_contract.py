@@ -1,0 +1,154 @@
+"""One contract for every registered bonus, and the part-aware properties of Eq. 13-14."""
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+import torch
+
+from partaware.bonus.registry import available, make_bonus, needs_rgb
+from partaware.bonus.rnd import RNDBonus
+from partaware.config import ConfigError, validate
+from partaware.pretrain import save_pretrained
+from partaware.bonus.attention import AttentionIDM
+from partaware.storage import Rollout
+
+NUM_ACTIONS = 5
+
+
+def _rollout(with_rgb, T=8, N=4, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    ro = Rollout.allocate(T, N, with_rgb=with_rgb, device=torch.device("cpu"))
+    ro.obs[:] = torch.randint(0, 256, ro.obs.shape, generator=g, dtype=torch.uint8)
+    if with_rgb:
+        ro.rgb[:] = torch.randint(0, 256, ro.rgb.shape, generator=g, dtype=torch.uint8)
+    ro.actions[:] = torch.randint(0, NUM_ACTIONS, ro.actions.shape, generator=g)
+    ro.dones[3, 1] = 1.0
+    return ro
+
+
+@pytest.fixture
+def pretrained(tmp_path):
+    def make(idm_input):
+        path = tmp_path / f"idm-{idm_input}.pt"
+        save_pretrained(AttentionIDM(NUM_ACTIONS, idm_input), path, {"game": "test"})
+        return str(path)
+    return make
+
+
+BONUSES = [(b, inp) for b in available() for inp in ("gray84", "rgb160")
+           if not (b in ("none", "rnd") and inp == "rgb160")]
+
+
+@pytest.mark.parametrize("name,idm_input", BONUSES)
+def test_every_bonus_honours_the_contract(tiny_cfg, pretrained, name, idm_input):
+    torch.manual_seed(0)
+    extra = {"fixed_encoder": pretrained(idm_input)} if name == "fixed-feature-rnd" else {}
+    cfg = tiny_cfg(bonus=name, idm_input=idm_input, update_proportion=1.0, idm_update_proportion=1.0,
+                   bonus_lr=1e-3, idm_lr=1e-3, **extra)
+    bonus = make_bonus(cfg, NUM_ACTIONS, torch.device("cpu"))
+    ro = _rollout(needs_rgb(cfg))
+    bonus.init_stats(ro.next_frames.flatten(0, 1), None if ro.rgb is None else ro.rgb[1:].flatten(0, 1))
+    b = bonus.score(ro)
+    # finite, non-negative, one per (step, env)
+    assert b.shape == (ro.num_steps, ro.num_envs) and torch.isfinite(b).all() and (b >= 0).all()
+    index = torch.arange(ro.num_steps * ro.num_envs)
+    first = bonus.update(ro, index)
+    for _ in range(30):
+        last = bonus.update(ro, index)
+    if name != "none":
+        assert last["rnd_loss"] < first["rnd_loss"]
+        assert all(torch.isfinite(v) for v in last.values())
+    diag = bonus.diagnostics(ro)
+    assert all(isinstance(v, float) for v in diag.values())
+    # state round-trips: a fresh bonus loaded from the state gives the same bonus
+    state = bonus.state_dict()
+    again = make_bonus(cfg, NUM_ACTIONS, torch.device("cpu"))
+    again.load_state_dict(state)
+    ro2 = _rollout(needs_rgb(cfg), seed=1)
+    torch.manual_seed(5)
+    b1 = bonus.score(ro2)
+    torch.manual_seed(5)
+    torch.testing.assert_close(again.score(ro2), b1)
+
+
+@pytest.mark.parametrize("name", ["part-rnd", "soft-rnd", "feature-rnd"])
+def test_idm_and_predictor_get_gradients_target_does_not(tiny_cfg, name):
+    cfg = tiny_cfg(bonus=name, idm_input="gray84", update_proportion=1.0, idm_update_proportion=1.0)
+    bonus = make_bonus(cfg, NUM_ACTIONS, torch.device("cpu"))
+    ro = _rollout(False)
+    bonus.score(ro)
+    idm_before = [p.clone() for p in bonus.idm.parameters()]
+    target_before = [p.clone() for p in bonus.target.parameters()]
+    bonus.update(ro, torch.arange(32))
+    assert all(p.grad is None for p in bonus.target.parameters())
+    assert all(torch.equal(a, b) for a, b in zip(target_before, bonus.target.parameters()))
+    assert any(not torch.equal(a, b) for a, b in zip(idm_before, bonus.idm.parameters()))
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in bonus.predictor.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in bonus.idm.encoder.parameters())
+
+
+def test_fixed_feature_idm_stays_frozen(tiny_cfg, pretrained):
+    cfg = tiny_cfg(bonus="fixed-feature-rnd", idm_input="gray84", fixed_encoder=pretrained("gray84"))
+    bonus = make_bonus(cfg, NUM_ACTIONS, torch.device("cpu"))
+    ro = _rollout(False)
+    bonus.score(ro)
+    before = [p.clone() for p in bonus.idm.parameters()]
+    bonus.update(ro, torch.arange(32))
+    assert all(torch.equal(a, b) for a, b in zip(before, bonus.idm.parameters()))
+
+
+def test_idm_skips_transitions_that_cross_an_episode_end(tiny_cfg):
+    cfg = tiny_cfg(bonus="part-rnd", idm_input="gray84")
+    bonus = make_bonus(cfg, NUM_ACTIONS, torch.device("cpu"))
+    ro = _rollout(False)
+    ro.dones.fill_(1.0)
+    bonus.score(ro)
+    out = bonus.update(ro, torch.arange(32))
+    assert out["idm_loss"] == 0 and "idm_acc" not in out
+
+
+@pytest.mark.parametrize("fusion", ["channel", "concat"])
+def test_never_seen_code_raises_part_rnd_bonus_on_a_familiar_frame(tiny_cfg, fusion):
+    """Eq. 14: with the frame held fixed, a code the predictor never saw gets a higher bonus."""
+    torch.manual_seed(0)
+    cfg = tiny_cfg(bonus="part-rnd", idm_input="gray84", code_fusion=fusion, update_proportion=1.0,
+                   bonus_lr=1e-3)
+    bonus = make_bonus(cfg, NUM_ACTIONS, torch.device("cpu"))
+    g = torch.Generator().manual_seed(0)
+    frames = torch.randint(0, 256, (64, 1, 84, 84), generator=g, dtype=torch.uint8)
+    familiar = torch.zeros(64, 1, 7, 7)
+    familiar[torch.arange(64), 0, torch.randint(0, 3, (64,), generator=g), torch.randint(0, 3, (64,), generator=g)] = 1
+    novel = torch.zeros(64, 1, 7, 7)
+    novel[torch.arange(64), 0, torch.randint(4, 7, (64,), generator=g), torch.randint(4, 7, (64,), generator=g)] = 1
+
+    bonus.obs_norm.update(frames)
+    bonus.code_norm.update(torch.cat([familiar, novel]))  # statistics see both, the predictor only one
+    ro = Rollout.allocate(64, 1, with_rgb=False, device=torch.device("cpu"))
+    ro.obs[1:, 0, -1:] = frames
+
+    def bonus_of(codes):
+        bonus.codes = codes
+        with torch.no_grad():
+            return bonus.errors(*bonus.inputs(ro, torch.arange(64)))
+
+    bonus.codes = familiar
+    for _ in range(150):
+        RNDBonus.update(bonus, ro, torch.arange(64))  # the predictor alone: the IDM plays no part here
+    fam, nov = bonus_of(familiar), bonus_of(novel)
+    assert nov.mean() > 2 * fam.mean(), (fam.mean().item(), nov.mean().item())
+
+
+def test_code_n_larger_than_the_map_is_refused(tiny_cfg):
+    with pytest.raises(ConfigError, match="49 cells"):
+        validate(tiny_cfg(bonus="part-rnd", code_n=50))
+
+
+def test_part_rnd_code_has_n_ones(tiny_cfg):
+    for n in (1, 3, 5, 20):
+        cfg = tiny_cfg(bonus="part-rnd", idm_input="gray84", code_n=n)
+        bonus = make_bonus(cfg, NUM_ACTIONS, torch.device("cpu"))
+        ro = _rollout(False)
+        bonus.score(ro)
+        assert bonus.codes.shape == (32, 1, 7, 7)
+        assert torch.equal(bonus.codes.flatten(1).sum(1), torch.full((32,), float(n)))
