@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-from .config import ConfigError, TrainConfig, load_json, resolve, validate
+from .config import BONUS_CHOICES, ConfigError, TrainConfig, load_json, resolve, validate
 
 #: flags that may be changed when resuming (they do not change what the agent learns)
 RESUME_OVERRIDES = ("total_steps", "device", "progress", "torch_threads", "env_threads",
@@ -97,7 +97,51 @@ def build_parser() -> argparse.ArgumentParser:
     pre.add_argument("--seed", type=int, default=0, help="seed of the environments and of training")
     pre.add_argument("--device", default="cpu", help="torch device")
     pre.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
+
+    bench = sub.add_parser("bench", help="measure where a training step's time goes (env, inference, updates, "
+                           "full loop, memory)", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    bench.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
+    bench.add_argument("--game", default="Seaquest", help="game to step")
+    bench.add_argument("--num-envs", type=int, default=128, help="parallel environments")
+    bench.add_argument("--num-steps", type=int, default=128, help="rollout length")
+    bench.add_argument("--bonus", nargs="+", default=["rnd", "part-rnd"], choices=BONUS_CHOICES[:-1],
+                       help="bonuses to measure (rnd first gives the ratios)")
+    bench.add_argument("--idm-input", nargs="+", default=["gray84", "rgb160"], choices=("gray84", "rgb160"),
+                       help="IDM inputs to measure for the IDM bonuses")
+    bench.add_argument("--iterations", type=int, default=1, help="full training iterations timed per bonus")
+    bench.add_argument("--init-iters", type=int, default=1, help="random-agent rollouts timed for the "
+                       "observation-statistics initialisation")
+    bench.add_argument("--torch-threads", type=int, default=0, help="torch threads (0 = the trainer's default)")
+    bench.add_argument("--no-channels-last", dest="channels_last", action="store_false", help="NCHW convolutions")
+    bench.add_argument("--json", default=None, help="also write the report as JSON to this file")
     return parser
+
+
+def _bench(args: argparse.Namespace) -> int:
+    import json
+
+    from .bench import format_table, run_bench
+    from .envs import check_game
+
+    for name in ("num_envs", "num_steps", "iterations"):
+        if getattr(args, name) < 1:
+            raise UsageError(f"--{name.replace('_', '-')} must be >= 1")
+    if args.init_iters < 0:
+        raise UsageError("--init-iters must be >= 0")
+    check_game(args.game)
+    if args.device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise UsageError("--device cuda: no CUDA device is visible to torch")
+    base = TrainConfig(game=args.game, num_envs=args.num_envs, num_steps=args.num_steps, device=args.device,
+                       torch_threads=args.torch_threads, channels_last=args.channels_last, progress=False)
+    validate(resolve(base))
+    report = run_bench(base, args.bonus, args.idm_input, args.iterations, args.init_iters)
+    print(format_table(report))
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+    return 0
 
 
 def _attention(args: argparse.Namespace) -> int:
@@ -215,7 +259,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
-        commands = {"train": _train, "attention": _attention, "pretrain-idm": _pretrain_idm}
+        commands = {"train": _train, "attention": _attention, "pretrain-idm": _pretrain_idm, "bench": _bench}
         if args.command in commands:
             return commands[args.command](args)
         raise UsageError(f"unknown command {args.command}")

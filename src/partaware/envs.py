@@ -12,9 +12,10 @@ from __future__ import annotations
 import re
 from typing import Any, Protocol
 
+import cv2
 import numpy as np
-import torch
-import torch.nn.functional as F
+
+cv2.setNumThreads(1)  # one small image at a time: a thread pool only competes with ALE's threads
 
 from .config import ConfigError, TrainConfig
 
@@ -87,9 +88,9 @@ class AtariVecEnv:
     """ale-py's C++ ``AtariVectorEnv`` with the paper's protocol (protocol.md, Environment protocol).
 
     ale-py's vector env emits one observation format. When RGB is needed for the IDM, we ask it for
-    the max-pooled native 210x160 RGB frame and derive both views ourselves on the CPU with torch:
-    the 84x84 gray stack (luminance, area resize; on average within about one gray level of ALE's own
-    gray frame) and the 160x160 RGB frame. Otherwise ALE does all preprocessing in C++.
+    the max-pooled native 210x160 RGB frame and derive both views ourselves with OpenCV: the 84x84
+    gray stack (luminance, area resize; on average within about one gray level of ALE's own gray
+    frame) and the 160x160 RGB frame. Otherwise ALE does all preprocessing in C++.
     """
 
     def __init__(self, cfg: TrainConfig, with_rgb: bool = False) -> None:
@@ -124,7 +125,8 @@ class AtariVecEnv:
         self.num_actions = int(self._env.single_action_space.n)
         self.action_meanings = [a.name for a in self._env.ale.get_action_set()]
         self._stack = np.zeros((self.num_envs, 4, 84, 84), dtype=np.uint8)
-        self._rgb = np.zeros((self.num_envs, 3, 160, 160), dtype=np.uint8)
+        # Kept height-width-channel as OpenCV writes it; rgb() hands out the (N,3,160,160) view.
+        self._rgb_hwc = np.zeros((self.num_envs, 160, 160, 3), dtype=np.uint8)
 
     def settings(self) -> dict[str, Any]:
         import ale_py
@@ -134,20 +136,23 @@ class AtariVecEnv:
                    rgb_for_idm=self.provides_rgb, sticky_variant="ALE per-frame repeat_action_probability",
                    action_meanings=self.action_meanings)
         if self.provides_rgb:
-            out["gray_from_rgb"] = "0.299R+0.587G+0.114B, area resize 210x160->84x84 (torch)"
+            out["gray_from_rgb"] = "0.299R+0.587G+0.114B, OpenCV area resize 210x160->84x84"
         return out
 
     # -- RGB path -----------------------------------------------------------------------------
     def _ingest_rgb(self, frames: np.ndarray, reset_mask: np.ndarray) -> np.ndarray:
-        """frames (N,1,210,160,3) -> updates the gray stack and the 160x160 RGB frame."""
-        rgb = torch.from_numpy(frames[:, 0]).permute(0, 3, 1, 2).float()  # (N,3,210,160)
-        gray = (rgb * _LUMA.view(1, 3, 1, 1)).sum(1, keepdim=True)
-        gray84 = F.interpolate(gray, size=(84, 84), mode="area").round_().clamp_(0, 255)
-        self._rgb[:] = F.interpolate(rgb, size=(160, 160), mode="area").round_().clamp_(0, 255).to(torch.uint8).numpy()
-        new = gray84.to(torch.uint8).numpy()[:, 0]
-        # Same as ALE's own stack: a reset clears the older frames to zero.
-        self._stack[:, :-1] = np.where(reset_mask[:, None, None, None], 0, self._stack[:, 1:])
-        self._stack[:, -1] = new
+        """frames (N,1,210,160,3) -> updates the gray stack and the 160x160 RGB frame.
+
+        OpenCV's area resize on uint8 (what ALE itself uses) is about 4x faster here than the same
+        arithmetic in torch float32.
+        """
+        # Same as ALE's own stack: shift, and a reset clears the older frames to zero.
+        self._stack[:, :-1] = self._stack[:, 1:]
+        self._stack[reset_mask, :-1] = 0
+        for i, frame in enumerate(frames[:, 0]):
+            gray = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)  # 0.299 R + 0.587 G + 0.114 B
+            self._stack[i, -1] = cv2.resize(gray, (84, 84), interpolation=cv2.INTER_AREA)
+            self._rgb_hwc[i] = cv2.resize(frame, (160, 160), interpolation=cv2.INTER_AREA)
         return self._stack.copy()
 
     def reset(self, seed: int) -> np.ndarray:
@@ -169,13 +174,10 @@ class AtariVecEnv:
     def rgb(self) -> np.ndarray:
         if not self.provides_rgb:
             raise RuntimeError("this env was built without RGB frames (with_rgb=False)")
-        return self._rgb
+        return self._rgb_hwc.transpose(0, 3, 1, 2)
 
     def close(self) -> None:
         self._env.close()
-
-
-_LUMA = torch.tensor([0.299, 0.587, 0.114])
 
 
 def make_env(cfg: TrainConfig, with_rgb: bool = False) -> VecEnv:

@@ -1,0 +1,214 @@
+"""``partaware bench``: where a training step's time goes, in one process per bonus.
+
+For each bonus it measures, at the given configuration (the paper's 128 envs x 128 steps unless told
+otherwise): environment-only SPS with random actions; rollout SPS (environment + policy inference +
+the bonus's scoring); update throughput (samples/s) of PPO, the RND predictor and the IDM; full-loop
+SPS of the real trainer; the random-agent observation-statistics initialisation; and peak memory.
+From the parts it derives the limit a loop with no overhead would reach,
+``1 / (t_env + t_inference + t_updates)`` per agent step, and reports the full loop as a share of it.
+Each bonus runs in a fresh child process so its peak memory is its own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import multiprocessing as mp
+import os
+import platform
+import resource
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .config import TrainConfig, resolve
+
+
+def machine_info(device: torch.device) -> dict[str, Any]:
+    cpu = platform.processor() or "unknown"
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    info = {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "device": str(device)}
+    if device.type == "cuda":
+        info["gpu"] = torch.cuda.get_device_name(device)
+    return info
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _env_sps(trainer, steps: int) -> float:
+    env, n = trainer.env, trainer.cfg.num_envs
+    rng = np.random.default_rng(0)
+    actions = rng.integers(0, trainer.num_actions, (steps, n))
+    env.step(actions[0])
+    start = time.perf_counter()
+    for t in range(steps):
+        env.step(actions[t])
+        if trainer.with_rgb:
+            env.rgb()
+    return steps * n / (time.perf_counter() - start)
+
+
+def _rate(fn, samples: int, repeats: int, device: torch.device) -> float:
+    fn()  # warm-up
+    _sync(device)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    _sync(device)
+    return samples * repeats / (time.perf_counter() - start)
+
+
+def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str, Any]:
+    """Every figure for one bonus (runs in its own process)."""
+    from .ppo import ppo_step
+    from .storage import minibatches
+    from .train import Trainer
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = dataclasses.replace(cfg, run_dir=str(Path(tmp) / "run"), progress=False, obs_norm_init_iters=init_iters,
+                                  total_steps=cfg.batch_size * iterations, checkpoint_every=10**9)
+        trainer = Trainer(cfg)
+        dev = trainer.device
+        out: dict[str, Any] = {"bonus": cfg.bonus, "idm_input": cfg.idm_input}
+        out["env_sps"] = _env_sps(trainer, max(8, cfg.num_steps // 2))
+
+        # Random-agent initialisation of the observation statistics, as the trainer runs it.
+        start = time.perf_counter()
+        trainer.init_observation_stats()
+        _sync(dev)
+        out["obs_init_sps"] = init_iters * cfg.batch_size / (time.perf_counter() - start) if init_iters else None
+
+        # Rollout: environment + policy + bonus scoring.
+        start = time.perf_counter()
+        trainer.collect_rollout()
+        raw = trainer.bonus.score(trainer.rollout)
+        _sync(dev)
+        out["rollout_sps"] = cfg.batch_size / (time.perf_counter() - start)
+        trainer.rollout.int_rewards[:] = trainer.int_scaler(raw)
+        batch = trainer.compute_batch()
+
+        # Updates on one minibatch each, in samples per second.
+        mb_index = next(iter(minibatches(cfg.batch_size, cfg.num_minibatches, dev)))
+        mb = batch[mb_index]
+        out["ppo_samples_per_s"] = _rate(lambda: ppo_step(trainer.policy, trainer.optimizer, mb, cfg),
+                                         len(mb_index), 2, dev)
+        bonus = trainer.bonus
+        if cfg.bonus != "none":
+            from .bonus.rnd import RNDBonus
+
+            out["rnd_samples_per_s"] = _rate(lambda: RNDBonus.update(bonus, trainer.rollout, mb.index),
+                                             int(len(mb_index) * cfg.update_proportion), 2, dev)
+        if hasattr(bonus, "idm") and getattr(bonus, "train_idm", False):
+            def idm_step():
+                loss, _ = bonus.idm.loss(bonus.idm_inputs.states(trainer.rollout, mb.index[:keep]),
+                                         bonus.idm_inputs.next_states(trainer.rollout, mb.index[:keep]),
+                                         trainer.rollout.actions.flatten()[mb.index[:keep]])
+                bonus.idm_optimizer.zero_grad()
+                loss.backward()
+                bonus.idm_optimizer.step()
+            keep = max(1, int(len(mb_index) * cfg.idm_update_proportion))
+            out["idm_samples_per_s"] = _rate(idm_step, keep, 2, dev)
+
+        # The limit implied by the parts, per agent step.
+        t_step = 1.0 / out["rollout_sps"] + cfg.update_epochs / out["ppo_samples_per_s"]
+        if "rnd_samples_per_s" in out:
+            t_step += cfg.update_epochs * cfg.update_proportion / out["rnd_samples_per_s"]
+        if "idm_samples_per_s" in out:
+            t_step += cfg.update_epochs * cfg.idm_update_proportion / out["idm_samples_per_s"]
+        out["parts_limit_sps"] = 1.0 / t_step
+
+        # The real loop.
+        trainer.iteration, trainer.global_step = 0, 0
+        if dev.type == "cuda":
+            torch.cuda.reset_peak_memory_stats(dev)
+        start = time.perf_counter()
+        trainer.train()
+        _sync(dev)
+        out["full_loop_sps"] = iterations * cfg.batch_size / (time.perf_counter() - start)
+        out["full_over_limit"] = out["full_loop_sps"] / out["parts_limit_sps"]
+        out["peak_host_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        if dev.type == "cuda":
+            out["peak_gpu_mib"] = torch.cuda.max_memory_allocated(dev) / 2**20
+        trainer.env.close()
+        return out
+
+
+def _child(queue, cfg_dict: dict[str, Any], iterations: int, init_iters: int) -> None:
+    try:
+        queue.put(bench_bonus(TrainConfig.from_dict(cfg_dict), iterations, init_iters))
+    except Exception as exc:  # reported by the parent
+        queue.put({"bonus": cfg_dict["bonus"], "error": f"{type(exc).__name__}: {exc}"})
+
+
+def run_bench(base: TrainConfig, bonuses: list[str], idm_inputs: list[str], iterations: int,
+              init_iters: int) -> dict[str, Any]:
+    ctx = mp.get_context("spawn")
+    results = []
+    for bonus in bonuses:
+        for idm_input in (idm_inputs if bonus not in ("none", "rnd") else [idm_inputs[0]]):
+            cfg = resolve(dataclasses.replace(base, bonus=bonus, idm_input=idm_input))
+            queue = ctx.Queue()
+            proc = ctx.Process(target=_child, args=(queue, cfg.to_dict(), iterations, init_iters))
+            proc.start()
+            res = queue.get()
+            proc.join()
+            if bonus in ("none", "rnd"):
+                res["idm_input"] = None
+            results.append(res)
+            print(format_row(res), flush=True)
+    rnd = next((r for r in results if r.get("bonus") == "rnd" and "error" not in r), None)
+    if rnd is not None:
+        for r in results:
+            if "full_loop_sps" in r:
+                r["full_over_rnd"] = r["full_loop_sps"] / rnd["full_loop_sps"]
+    return {"machine": machine_info(torch.device("cuda" if base.device.startswith("cuda") or
+                                                 (base.device == "auto" and torch.cuda.is_available()) else "cpu")),
+            "config": {"game": base.game, "num_envs": base.num_envs, "num_steps": base.num_steps,
+                       "update_epochs": base.update_epochs, "num_minibatches": base.num_minibatches,
+                       "iterations": iterations, "init_iters": init_iters,
+                       "torch_threads": base.torch_threads, "channels_last": base.channels_last},
+            "results": results}
+
+
+COLUMNS = [("bonus", "bonus", "{}"), ("idm_input", "idm", "{}"), ("env_sps", "env SPS", "{:.0f}"),
+           ("obs_init_sps", "init SPS", "{:.0f}"), ("rollout_sps", "rollout SPS", "{:.0f}"),
+           ("ppo_samples_per_s", "PPO smp/s", "{:.0f}"), ("rnd_samples_per_s", "RND smp/s", "{:.0f}"),
+           ("idm_samples_per_s", "IDM smp/s", "{:.0f}"), ("parts_limit_sps", "limit SPS", "{:.0f}"),
+           ("full_loop_sps", "full SPS", "{:.0f}"), ("full_over_limit", "full/limit", "{:.2f}"),
+           ("full_over_rnd", "full/rnd", "{:.2f}"), ("peak_host_mib", "host MiB", "{:.0f}"),
+           ("peak_gpu_mib", "GPU MiB", "{:.0f}")]
+
+
+def format_row(r: dict[str, Any]) -> str:
+    if "error" in r:
+        return f"{r['bonus']}: ERROR {r['error']}"
+    return " | ".join(f"{label} {fmt.format(r[key])}" for key, label, fmt in COLUMNS if r.get(key) is not None)
+
+
+def format_table(report: dict[str, Any]) -> str:
+    head = "| " + " | ".join(label for _, label, _ in COLUMNS) + " |"
+    lines = [head, "|" + "---|" * len(COLUMNS)]
+    for r in report["results"]:
+        if "error" in r:
+            lines.append(f"| {r['bonus']} | error: {r['error']} |")
+            continue
+        cells = [(fmt.format(r[k]) if r.get(k) is not None else "") for k, _, fmt in COLUMNS]
+        lines.append("| " + " | ".join(cells) + " |")
+    m = report["machine"]
+    lines.append("")
+    lines.append(f"machine: {m['cpu']}, {m['cores']} cores, torch {m['torch']}, "
+                 f"device {m['device']}{', ' + m['gpu'] if 'gpu' in m else ''}; config {json.dumps(report['config'])}")
+    return "\n".join(lines)
