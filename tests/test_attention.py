@@ -258,7 +258,7 @@ def _attention_stats(model: AttentionIDM, world: _SpriteWorld, batch: int) -> di
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("input_kind", "steps", "batch"), [("gray84", 300, 64), ("rgb160", 200, 32)])
+@pytest.mark.parametrize(("input_kind", "steps", "batch"), [("gray84", 300, 64), ("rgb160", 300, 32)])
 def test_idm_learns_and_attends_to_controllable_sprite(input_kind: str, steps: int, batch: int) -> None:
     torch.manual_seed(0)
     world = _SpriteWorld(input_kind, seed=0)
@@ -278,12 +278,15 @@ def test_idm_learns_and_attends_to_controllable_sprite(input_kind: str, steps: i
 
     # untrained: chance accuracy and attention not on the sprite (so the checks below mean something)
     assert before["accuracy"] < 0.3 and before["within_one_cell"] < 0.5
-    # trained: inverse dynamics solved (chance 0.2) despite distractors making the same moves
+    # trained: inverse dynamics solved (chance 0.2) despite distractors making the same moves.
+    # Measured over seeds 0-4: gray84 accuracy 0.95-0.98, rgb160 0.97-0.99 at these step counts
+    # (rgb160 at 200 steps still took off late on some seeds: 0.67 / 0.86).
     assert after["accuracy"] > 0.9
     # attention argmax of m_{t+1} sits on the sprite, not on the distractors. The exact uniform-grid
     # cell (pixel // 12 for 84 px) is NOT asserted: the 7x7 cells have overlapping receptive fields
     # (36 px at stride 8 for gray84) that do not tile the frame into 12 px blocks, and the loss does
-    # not prefer the centred cell over a neighbour that also sees the sprite; it is ~0.2-0.3 here.
+    # not prefer the centred cell over a neighbour that also sees the sprite. Measured: exact cell
+    # 0.21-0.27 (chance ~0.02), within one cell 0.92-0.99, sprite inside the argmax cell's field 0.975-0.99.
     assert after["sprite_in_receptive_field"] > 0.9
     assert after["within_one_cell"] > 0.85
     assert after["distractor_not_sprite"] < 0.1
