@@ -30,3 +30,60 @@ def test_train_then_resume_on_seaquest(tmp_path, bonus):
     rows = [json.loads(l) for l in open(run / "metrics.jsonl")]
     assert [r["global_step"] for r in rows] == [64, 128, 192, 256]
     assert load_file(checkpoint_paths(run)[-1])["iteration"] == 4
+
+
+TINY = ["--game", "Seaquest", "--num-envs", "4", "--num-steps", "16", "--num-minibatches", "2",
+        "--update-epochs", "1", "--obs-norm-init-iters", "1", "--no-progress", "--seed", "0",
+        "--total-steps", "128"]
+DIAGNOSTICS = ("loss/idm_loss", "loss/rnd_loss", "code/z_change", "code/alpha_change", "code/f_change",
+               "code/target_share", "bonus/raw_mean")
+
+
+@pytest.fixture(scope="module")
+def part_rnd_run(tmp_path_factory):
+    run = tmp_path_factory.mktemp("part") / "run"
+    assert main(["train", *TINY, "--bonus", "part-rnd", "--idm-input", "rgb160", "--run-dir", str(run)]) == 0
+    return run
+
+
+def _check_diagnostics(run, idm_trained=True):
+    row = [json.loads(l) for l in open(run / "metrics.jsonl")][-1]
+    for key in DIAGNOSTICS:
+        if key == "loss/idm_loss" and not idm_trained:
+            continue
+        assert key in row and row[key] is not None, key
+    return row
+
+
+def test_part_rnd_rgb160_writes_diagnostics_and_attention_figure(part_rnd_run, tmp_path):
+    row = _check_diagnostics(part_rnd_run)
+    assert row["code/ones_per_map"] == 1.0
+    out = tmp_path / "att.png"
+    assert main(["attention", str(part_rnd_run), "--out", str(out), "--frames", "2"]) == 0
+    assert out.stat().st_size > 10_000 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("bonus,extra", [("part-rnd", ["--idm-input", "gray84", "--code-n", "20"]),
+                                         ("soft-rnd", ["--idm-input", "gray84"]),
+                                         ("feature-rnd", ["--idm-input", "gray84"])])
+def test_ablations_run_on_seaquest(tmp_path, bonus, extra):
+    run = tmp_path / "run"
+    assert main(["train", *TINY, "--bonus", bonus, *extra, "--run-dir", str(run)]) == 0
+    row = _check_diagnostics(run)
+    if bonus == "part-rnd":
+        assert row["code/ones_per_map"] == 20.0
+
+
+def test_fixed_feature_rnd_from_a_pretrained_encoder(part_rnd_run, tmp_path):
+    encoder = tmp_path / "idm.pt"
+    assert main(["pretrain-idm", str(part_rnd_run), "--out", str(encoder), "--transitions", "256",
+                 "--num-envs", "4", "--epochs", "1", "--batch-size", "64", "--no-progress"]) == 0
+    run = tmp_path / "run"
+    assert main(["train", *TINY, "--bonus", "fixed-feature-rnd", "--fixed-encoder", str(encoder),
+                 "--idm-input", "rgb160", "--run-dir", str(run)]) == 0
+    _check_diagnostics(run, idm_trained=False)
+    # the frozen encoder did not move
+    from partaware.checkpoint import load_file as load
+    trained = load(checkpoint_paths(run)[-1])["bonus"]["idm"]
+    original = torch.load(encoder, weights_only=True)["idm"]
+    assert all(torch.equal(trained[k], original[k]) for k in original)

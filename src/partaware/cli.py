@@ -141,6 +141,10 @@ def _bench(args: argparse.Namespace) -> int:
     print(format_table(report))
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+    failed = [r["bonus"] for r in report["results"] if "error" in r]
+    if failed:
+        print(f"partaware: error: the benchmark of {', '.join(failed)} failed (see the table)", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -130,6 +130,8 @@ class _IDMBonus(RNDBonus):
         # The IDM learns from (s_t, a_t, s_{t+1}); a step that ended an episode has a reset frame as
         # s_{t+1}, which the action did not cause, so it is masked out.
         index = index[torch.rand(index.shape[0], device=self.device) < self.cfg.idm_update_proportion]
+        if index.numel() == 0:
+            return metrics
         valid = rollout.dones.flatten()[index] == 0
         loss, acc = self.idm.loss(self.idm_inputs.states(rollout, index), self.idm_inputs.next_states(rollout, index),
                                   rollout.actions.flatten()[index], mask=valid)
