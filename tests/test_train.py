@@ -112,3 +112,14 @@ def test_resume_continues_without_gap_or_duplicate(tiny_cfg, fake_env_cls, tmp_p
         assert torch.equal(a, b)
     full_rows = [json.loads(l) for l in open(tmp_path / "full" / "metrics.jsonl")]
     assert [r["loss/pg_loss"] for r in rows] == [r["loss/pg_loss"] for r in full_rows]
+
+
+def test_random_agent_phase_feeds_statistics_and_hands_over_its_episodes(tiny_cfg, fake_env_cls):
+    cfg = tiny_cfg(obs_norm_init_iters=3)
+    tr = _trainer(cfg, fake_env_cls)
+    count = tr.bonus.obs_norm.rms.count.item()
+    tr.init_observation_stats()
+    assert round(tr.bonus.obs_norm.rms.count.item() - count) == 3 * cfg.num_steps * cfg.num_envs
+    # 48 random steps with episodes of <= 40: some ended (not logged), every env is mid-episode now
+    assert len(tr.episodes.recent) == 0 and tr.episodes.total_episodes == 0
+    assert (tr.episodes.lengths > 0).all()

@@ -119,6 +119,11 @@ class EpisodeTracker:
         self.total_episodes += len(finished)
         return finished
 
+    def forget_finished(self) -> None:
+        """Drop the finished episodes (not the running ones): used after the random-agent phase."""
+        self.recent.clear()
+        self.total_episodes = 0
+
     @property
     def mean_recent(self) -> float:
         return float(np.mean(self.recent)) if self.recent else float("nan")

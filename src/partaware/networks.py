@@ -28,9 +28,14 @@ def nature_convs(in_channels: int, activation: type[nn.Module] = nn.ReLU) -> nn.
 NATURE_FEATURES = 64 * 7 * 7
 
 
-def as_conv_input(x: torch.Tensor, channels_last: bool) -> torch.Tensor:
-    """Put a (B,C,H,W) float input in the memory format its convolutions run fastest in."""
-    return x.contiguous(memory_format=torch.channels_last) if channels_last else x
+def as_conv_input(x: torch.Tensor, channels_last: bool, scale: float | None = None) -> torch.Tensor:
+    """A (B,C,H,W) input as float32 in the memory format its convolutions run fastest in, times
+    ``scale`` if given. The layout change happens before the float conversion, so a uint8 frame is
+    reordered at one byte per element and then converted in place of a second float copy."""
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    x = x.float()  # keeps the memory format
+    return x.mul_(scale) if scale is not None else x
 
 
 def use_channels_last(module: nn.Module, enabled: bool) -> nn.Module:
@@ -68,6 +73,6 @@ class PolicyNet(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """obs (B,4,84,84) uint8 -> (logits (B,A), v_ext (B,), v_int (B,))."""
-        hidden = self.trunk(as_conv_input(obs.float() / 255.0, self.channels_last))
+        hidden = self.trunk(as_conv_input(obs, self.channels_last, 1.0 / 255.0))
         features = self.extra_layer(hidden) + hidden  # residual, as in reference RND
         return self.actor(hidden), self.critic_ext(features).squeeze(-1), self.critic_int(features).squeeze(-1)

@@ -179,26 +179,41 @@ class Trainer:
 
     # -- 0. observation statistics from a random agent (Section V-E) ----------------------------
     def init_observation_stats(self) -> None:
-        """Step a uniform random agent for ``obs_norm_init_iters`` rollouts and fold its s_{t+1}
-        into the bonus's input statistics, one rollout-sized batch at a time."""
+        """Step a uniform random agent for ``obs_norm_init_iters`` rollouts' worth of steps and fold its
+        s_{t+1} into the bonus's input statistics, about 4,096 frames at a time (exact merges, so the
+        block size only bounds memory).
+
+        As in reference RND the learner then continues the very episodes the random agent was playing:
+        no reset (resetting 128 ALE envs alone costs as long as ~30,000 random steps). An episode that
+        began under the random agent is logged with its whole raw score when it ends; episodes that
+        ended during this phase are not the learner's and are not logged.
+        """
         cfg = self.cfg
         steps = cfg.obs_norm_init_iters * cfg.num_steps
         if cfg.bonus == "none" or steps == 0:
             self.stats_initialised = True
             return
         rng = np.random.default_rng(cfg.seed + 7919)
-        frames = torch.empty((cfg.num_steps, cfg.num_envs, 1, 84, 84), dtype=torch.uint8, device=self.device)
-        rgb = (torch.empty((cfg.num_steps, cfg.num_envs, 3, 160, 160), dtype=torch.uint8, device=self.device)
+        block = max(1, 4096 // cfg.num_envs)
+        frames = torch.empty((block, cfg.num_envs, 1, 84, 84), dtype=torch.uint8, device=self.device)
+        rgb = (torch.empty((block, cfg.num_envs, 3, 160, 160), dtype=torch.uint8, device=self.device)
                if self.with_rgb else None)
-        for start in self._progress(range(0, steps, cfg.num_steps), "obs-norm init", unit="rollout"):
-            for t in range(cfg.num_steps):
-                obs, *_ = self.env.step(rng.integers(0, self.num_actions, cfg.num_envs))
-                frames[t] = self._to_device(obs[:, -1:])
-                if rgb is not None:
-                    rgb[t] = self._rgb()
-            self.bonus.init_stats(frames.flatten(0, 1), None if rgb is None else rgb.flatten(0, 1))
-        # The random steps continue episodes the learner then inherits; restart them cleanly.
-        self.obs = self._to_device(self.env.reset(seed=cfg.seed))
+        filled = 0
+        obs = None
+        for step in self._progress(range(steps), "obs-norm init (random agent)", unit="step",
+                                   unit_scale=cfg.num_envs):
+            obs, reward, terminated, truncated, _ = self.env.step(rng.integers(0, self.num_actions, cfg.num_envs))
+            self.episodes.step(reward, np.logical_or(terminated, truncated))
+            frames[filled] = self._to_device(obs[:, -1:])
+            if rgb is not None:
+                rgb[filled] = self._rgb()
+            filled += 1
+            if filled == block or step == steps - 1:
+                self.bonus.init_stats(frames[:filled].flatten(0, 1),
+                                      None if rgb is None else rgb[:filled].flatten(0, 1))
+                filled = 0
+        self.episodes.forget_finished()
+        self.obs = self._to_device(obs)
         self.stats_initialised = True
 
     def _progress(self, iterable, desc: str, **kw: Any):

@@ -22,6 +22,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..networks import as_conv_input
+
 IDM_INPUTS = ("rgb160", "gray84")
 
 _INPUT_SHAPES: dict[str, tuple[int, int, int]] = {
@@ -90,6 +92,7 @@ class AttentionIDM(nn.Module):
         self.input_shape: tuple[int, int, int] = _INPUT_SHAPES[input_kind]
         self.map_size: tuple[int, int] = (7, 7)
         self.num_cells: int = 49
+        self.channels_last = False  # set by networks.use_channels_last: NHWC convs are faster on CPU
 
         # Eq. 8: f_t = h_e(s_t), a (C, 7, 7) convolutional feature map.
         self.encoder = _encoder(input_kind, channels)
@@ -126,7 +129,7 @@ class AttentionIDM(nn.Module):
     def encode(self, x: torch.Tensor) -> torch.Tensor:
         """Eq. 8. x: uint8 (or float in [0, 255]) (B, *input_shape) -> f: float (B, C, 7, 7)."""
         self._check_obs(x)
-        return self.encoder(x.float() / 255.0)
+        return self.encoder(as_conv_input(x, self.channels_last, 1.0 / 255.0))
 
     def attention_logits(self, f: torch.Tensor) -> torch.Tensor:
         """Eq. 10. f: (B, C, 7, 7) -> m: (B, 7, 7) (the unnormalised attention map)."""

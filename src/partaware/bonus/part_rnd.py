@@ -26,12 +26,15 @@ import torch
 import torch.nn.functional as F
 
 from ..config import ConfigError, TrainConfig
+from ..networks import use_channels_last
 from ..normalize import ObsNormalizer
 from ..storage import Rollout
 from .attention import AttentionIDM, soft_code, top_n_code
 from .registry import register
-from .rnd import SCORE_CHUNK, RNDBonus
+from .rnd import RNDBonus
 
+#: IDM inputs per no-grad forward pass when computing codes
+IDM_CHUNK = 1024
 #: frames kept aside (from the first rollout) to measure how much the code changes per update
 HELD_OUT = 256
 
@@ -68,7 +71,7 @@ class _IDMBonus(RNDBonus):
         return cfg.idm_input == "rgb160"
 
     def __init__(self, cfg: TrainConfig, num_actions: int, device: torch.device):
-        self.idm = AttentionIDM(num_actions, cfg.idm_input).to(device)
+        self.idm = use_channels_last(AttentionIDM(num_actions, cfg.idm_input).to(device), cfg.channels_last)
         self.extra_shape = self.code_shape(cfg)
         if self.fusion(cfg) == "channel":
             self.extra_channels, self.extra_features = 1, 0
@@ -96,14 +99,20 @@ class _IDMBonus(RNDBonus):
     # -- inputs --------------------------------------------------------------------------------
     @torch.no_grad()
     def compute_codes(self, idm_obs: torch.Tensor) -> torch.Tensor:
-        out = [self.make_code(part) for part in idm_obs.split(SCORE_CHUNK)]
+        # 1,024 at a time: an RGB chunk as float plus the first conv's output is ~0.5 GB already.
+        out = [self.make_code(part) for part in idm_obs.split(IDM_CHUNK)]
         return torch.cat(out) if out else torch.empty(0, *self.extra_shape, device=self.device)
 
     def inputs(self, rollout: Rollout, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         frame, _ = super().inputs(rollout, index)
         code = self.code_norm.normalize(self.codes[index])
         if self.extra_channels:  # channel fusion: 7x7 -> 84x84, nearest (each cell is 12x12 pixels)
-            return torch.cat([frame, F.interpolate(code, size=frame.shape[-2:], mode="nearest")], 1), None
+            # Written straight into the layout the convs want (no cat, then no second copy).
+            fmt = torch.channels_last if self.cfg.channels_last else torch.contiguous_format
+            x = torch.empty((frame.shape[0], 2, *frame.shape[-2:]), device=frame.device, memory_format=fmt)
+            x[:, :1] = frame
+            x[:, 1:] = F.interpolate(code, size=frame.shape[-2:], mode="nearest")
+            return x, None
         return frame, code.flatten(1)
 
     def init_stats(self, next_frames: torch.Tensor, rgb: torch.Tensor | None) -> None:
