@@ -105,7 +105,8 @@ def test_idm_skips_transitions_that_cross_an_episode_end(tiny_cfg):
     ro.dones.fill_(1.0)
     bonus.score(ro)
     out = bonus.update(ro, torch.arange(32))
-    assert out["idm_loss"] == 0 and "idm_acc" not in out
+    assert "idm_loss" not in out and "idm_acc" not in out
+    assert all(p.grad is None for p in bonus.idm.parameters())
 
 
 @pytest.mark.parametrize("fusion", ["channel", "concat"])

@@ -79,7 +79,7 @@ def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str,
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = dataclasses.replace(cfg, run_dir=str(Path(tmp) / "run"), progress=False, obs_norm_init_iters=init_iters,
-                                  total_steps=cfg.batch_size * iterations, checkpoint_every=10**9)
+                                  total_steps=cfg.batch_size * (iterations + 1), checkpoint_every=10**9)
         trainer = Trainer(cfg)
         dev = trainer.device
         out: dict[str, Any] = {"bonus": cfg.bonus, "idm_input": cfg.idm_input}
@@ -100,11 +100,16 @@ def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str,
         trainer.rollout.int_rewards[:] = trainer.int_scaler(raw)
         batch = trainer.compute_batch()
 
-        # Updates on one minibatch each, in samples per second.
-        mb_index = next(iter(minibatches(cfg.batch_size, cfg.num_minibatches, dev)))
-        mb = batch[mb_index]
-        out["ppo_samples_per_s"] = _rate(lambda: ppo_step(trainer.policy, trainer.optimizer, mb, cfg),
-                                         len(mb_index), 2, dev)
+        # Updates in samples per second: PPO over one whole epoch of distinct minibatches (a single
+        # repeated minibatch stays warm in cache and reads optimistic), the bonus nets on one.
+        epoch = [batch[i] for i in minibatches(cfg.batch_size, cfg.num_minibatches, dev)]
+
+        def ppo_epoch():
+            for part in epoch:
+                ppo_step(trainer.policy, trainer.optimizer, part, cfg)
+
+        out["ppo_samples_per_s"] = _rate(ppo_epoch, cfg.batch_size, 1, dev)
+        mb_index, mb = epoch[0].index, epoch[0]
         bonus = trainer.bonus
         if cfg.bonus != "none":
             from .bonus.rnd import RNDBonus
@@ -112,15 +117,8 @@ def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str,
             out["rnd_samples_per_s"] = _rate(lambda: RNDBonus.update(bonus, trainer.rollout, mb.index),
                                              int(len(mb_index) * cfg.update_proportion), 2, dev)
         if hasattr(bonus, "idm") and getattr(bonus, "train_idm", False):
-            def idm_step():
-                loss, _ = bonus.idm.loss(bonus.idm_inputs.states(trainer.rollout, mb.index[:keep]),
-                                         bonus.idm_inputs.next_states(trainer.rollout, mb.index[:keep]),
-                                         trainer.rollout.actions.flatten()[mb.index[:keep]])
-                bonus.idm_optimizer.zero_grad()
-                loss.backward()
-                bonus.idm_optimizer.step()
             keep = max(1, int(len(mb_index) * cfg.idm_update_proportion))
-            out["idm_samples_per_s"] = _rate(idm_step, keep, 2, dev)
+            out["idm_samples_per_s"] = _rate(lambda: bonus.idm_step(trainer.rollout, mb_index[:keep]), keep, 2, dev)
 
         # The limit implied by the parts, per agent step.
         t_step = 1.0 / out["rollout_sps"] + cfg.update_epochs / out["ppo_samples_per_s"]
@@ -130,14 +128,15 @@ def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str,
             t_step += cfg.update_epochs * cfg.idm_update_proportion / out["idm_samples_per_s"]
         out["parts_limit_sps"] = 1.0 / t_step
 
-        # The real loop.
+        # The real loop: one warm-up update (first-touch allocations), then ``iterations`` timed ones,
+        # each timed by the trainer itself from its rollout to its log row.
         trainer.iteration, trainer.global_step = 0, 0
         if dev.type == "cuda":
             torch.cuda.reset_peak_memory_stats(dev)
-        start = time.perf_counter()
         trainer.train()
         _sync(dev)
-        out["full_loop_sps"] = iterations * cfg.batch_size / (time.perf_counter() - start)
+        rows = [json.loads(line) for line in open(Path(cfg.run_dir) / "metrics.jsonl")][1:]
+        out["full_loop_sps"] = len(rows) * cfg.batch_size / sum(cfg.batch_size / r["sps"] for r in rows)
         out["full_over_limit"] = out["full_loop_sps"] / out["parts_limit_sps"]
         out["peak_host_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         if dev.type == "cuda":

@@ -46,16 +46,16 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
         type_name = str(f.type)
         help_text = f.metadata.get("help", "")
         kw: dict[str, Any] = {"default": argparse.SUPPRESS, "dest": f.name}
+        if "default" not in help_text:  # a help text that explains its own default keeps it
+            help_text += f" (default: {f.default})"
         if type_name == "bool":
             kw["action"] = argparse.BooleanOptionalAction
-            help_text += f" (default: {f.default})"
         else:
             kw["type"] = {"int": int, "float": float}.get(type_name.split(" |")[0], str)
             kw["metavar"] = type_name.split(" |")[0].upper()
             if "choices" in f.metadata:
                 kw["choices"] = f.metadata["choices"]
                 kw["metavar"] = "{" + ",".join(f.metadata["choices"]) + "}"
-            help_text += f" (default: {f.default})"
         parser.add_argument(_flag(f.name), help=help_text, **kw)
 
 

@@ -35,6 +35,8 @@ from .rnd import RNDBonus
 
 #: IDM inputs per no-grad forward pass when computing codes
 IDM_CHUNK = 1024
+#: IDM transitions per forward/backward of a training step (gradients are accumulated)
+IDM_TRAIN_CHUNK = 256
 #: frames kept aside (from the first rollout) to measure how much the code changes per update
 HELD_OUT = 256
 
@@ -139,18 +141,29 @@ class _IDMBonus(RNDBonus):
         # The IDM learns from (s_t, a_t, s_{t+1}); a step that ended an episode has a reset frame as
         # s_{t+1}, which the action did not cause, so it is masked out.
         index = index[torch.rand(index.shape[0], device=self.device) < self.cfg.idm_update_proportion]
+        index = index[rollout.dones.flatten()[index] == 0]
         if index.numel() == 0:
             return metrics
-        valid = rollout.dones.flatten()[index] == 0
-        loss, acc = self.idm.loss(self.idm_inputs.states(rollout, index), self.idm_inputs.next_states(rollout, index),
-                                  rollout.actions.flatten()[index], mask=valid)
-        self.idm_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.idm_optimizer.step()
-        metrics["idm_loss"] = loss.detach()
-        if torch.isfinite(acc):
-            metrics["idm_acc"] = acc
+        metrics.update(self.idm_step(rollout, index))
         return metrics
+
+    def idm_step(self, rollout: Rollout, index: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One Adam step of the IDM on the transitions ``index`` (flat t*N+n, none crossing an episode
+        end): the mean cross-entropy over all of them, its gradient accumulated over chunks of
+        IDM_TRAIN_CHUNK samples, the same step for a fraction of the memory (the RGB activations of
+        1,024 samples alone take ~1.5 GB)."""
+        self.idm_optimizer.zero_grad(set_to_none=True)
+        total_loss = torch.zeros((), device=self.device)
+        total_acc = torch.zeros((), device=self.device)
+        for part in index.split(IDM_TRAIN_CHUNK):
+            loss, acc = self.idm.loss(self.idm_inputs.states(rollout, part), self.idm_inputs.next_states(rollout, part),
+                                      rollout.actions.flatten()[part])
+            weight = part.numel() / index.numel()
+            (loss * weight).backward()
+            total_loss += loss.detach() * weight
+            total_acc += acc * weight
+        self.idm_optimizer.step()
+        return {"idm_loss": total_loss, "idm_acc": total_acc}
 
     # -- diagnostics ---------------------------------------------------------------------------
     @torch.no_grad()
