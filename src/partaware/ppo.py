@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 from torch import nn
 from torch.distributions import Categorical
@@ -9,6 +11,9 @@ from torch.distributions import Categorical
 from .config import TrainConfig
 from .networks import PolicyNet
 from .storage import Batch
+
+#: samples per forward/backward inside a PPO minibatch (gradients are accumulated)
+PPO_CHUNK = 1024
 
 
 class NonFiniteError(FloatingPointError):
@@ -27,7 +32,8 @@ def act(policy: PolicyNet, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tenso
 
 
 def ppo_losses(policy: PolicyNet, mb: Batch, cfg: TrainConfig) -> dict[str, torch.Tensor]:
-    """All PPO terms for one minibatch, as a dict of scalar tensors; ``loss`` is the one to minimise."""
+    """All PPO terms for one minibatch, as a dict of scalar means; ``loss`` is the one to minimise.
+    ``mb.advantages`` are used as given (:func:`ppo_step` normalises them over the whole minibatch)."""
     logits, v_ext, v_int = policy(mb.obs)
     dist = Categorical(logits=logits)
     new_logprob = dist.log_prob(mb.actions)
@@ -35,8 +41,6 @@ def ppo_losses(policy: PolicyNet, mb: Batch, cfg: TrainConfig) -> dict[str, torc
     ratio = log_ratio.exp()
 
     adv = mb.advantages
-    if cfg.norm_adv:
-        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
     pg_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef)).mean()
 
     def value_loss(new: torch.Tensor, old: torch.Tensor, ret: torch.Tensor) -> torch.Tensor:
@@ -59,12 +63,28 @@ def ppo_losses(policy: PolicyNet, mb: Batch, cfg: TrainConfig) -> dict[str, torc
     }
 
 
-def ppo_step(policy: PolicyNet, optimizer: torch.optim.Optimizer, mb: Batch, cfg: TrainConfig) -> dict[str, torch.Tensor]:
-    """One gradient step of the policy on a minibatch. Returns the detached loss terms."""
-    losses = ppo_losses(policy, mb, cfg)
+def ppo_step(policy: PolicyNet, optimizer: torch.optim.Optimizer, mb: Batch, cfg: TrainConfig,
+             chunk: int = PPO_CHUNK) -> dict[str, torch.Tensor]:
+    """One gradient step of the policy on a minibatch. Returns the detached loss terms.
+
+    The minibatch's gradient is accumulated over chunks of ``chunk`` samples, each chunk's mean loss
+    weighted by its share: the same step as one pass over the whole minibatch, with the activations
+    of one chunk in memory at a time (and, on this CPU, faster per sample than one 4,096 pass).
+    """
+    adv = mb.advantages
+    if cfg.norm_adv:  # over the whole minibatch, before it is cut into chunks
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    mb = dataclasses.replace(mb, advantages=adv)
+    size = mb.actions.shape[0]
     optimizer.zero_grad(set_to_none=True)
-    losses["loss"].backward()
+    totals: dict[str, torch.Tensor] = {}
+    for part in torch.arange(size, device=mb.actions.device).split(chunk):
+        losses = ppo_losses(policy, mb[part], cfg)
+        weight = part.numel() / size
+        (losses["loss"] * weight).backward()
+        for key, value in losses.items():
+            totals[key] = totals.get(key, 0.0) + value.detach() * weight
     if cfg.max_grad_norm > 0:
-        losses["grad_norm"] = nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
+        totals["grad_norm"] = nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
     optimizer.step()
-    return {k: v.detach() for k, v in losses.items()}
+    return totals

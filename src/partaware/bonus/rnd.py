@@ -20,7 +20,7 @@ from .base import Bonus
 from .registry import register
 
 #: samples per forward pass when scoring a whole rollout without gradients
-SCORE_CHUNK = 4096
+SCORE_CHUNK = 2048
 
 
 class RNDNet(nn.Module):
