@@ -125,7 +125,8 @@ class _IDMBonus(RNDBonus):
     def observe(self, rollout: Rollout) -> None:
         # z_{t+1} from the current IDM (Algorithm 1); it is stored and reused by every update.
         T, N = rollout.num_steps, rollout.num_envs
-        self.codes = self.compute_codes(self.idm_inputs.next_states(rollout, torch.arange(T * N, device=self.device)))
+        # A view, not an index: gathering all T*N RGB frames would copy 1.3 GB at 128 x 128.
+        self.codes = self.compute_codes(self.idm_inputs.frames(rollout)[1:].flatten(0, 1))
         super().observe(rollout)
         self.code_norm.update(self.codes)
         if self.held_out is None:
