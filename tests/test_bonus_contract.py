@@ -1,7 +1,5 @@
 """One contract for every registered bonus, and the part-aware properties of Eq. 13-14."""
 
-import dataclasses
-from pathlib import Path
 
 import pytest
 import torch

@@ -3,8 +3,6 @@
 import dataclasses
 import json
 
-import numpy as np
-import pytest
 import torch
 
 from partaware.checkpoint import checkpoint_paths, load_latest

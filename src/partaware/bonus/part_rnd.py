@@ -29,7 +29,7 @@ from ..config import ConfigError, TrainConfig
 from ..networks import use_channels_last
 from ..normalize import ObsNormalizer
 from ..storage import Rollout
-from .attention import AttentionIDM, soft_code, top_n_code
+from .attention import AttentionIDM, code_change_fraction, soft_code, top_n_code
 from .registry import register
 from .rnd import RNDBonus
 
@@ -181,7 +181,7 @@ class _IDMBonus(RNDBonus):
         before = self._held_before
         out = {
             # z: the share of cells that flipped. alpha and f are continuous: relative L1 change.
-            "code/z_change": (after["z"] != before["z"]).float().mean().item(),
+            "code/z_change": code_change_fraction(before["z"], after["z"]),
             "code/alpha_change": ((after["alpha"] - before["alpha"]).abs().sum() / before["alpha"].abs().sum()).item(),
             "code/f_change": ((after["f"] - before["f"]).abs().sum() / before["f"].abs().sum().clamp_min(1e-12)).item(),
             "code/ones_per_map": after["z"].flatten(1).sum(1).mean().item(),
