@@ -52,10 +52,16 @@ def test_rgb_path_gives_both_views_close_to_ale_gray(tmp_path):
 
 
 @pytest.mark.ale
-def test_episode_cap_truncates(tmp_path):
-    env = AtariVecEnv(tiny_config(tmp_path, num_envs=2, max_episode_steps=25))
-    env.reset(seed=0)
+@pytest.mark.parametrize("with_rgb", [False, True])
+def test_episode_cap_truncates_with_final_obs(tmp_path, with_rgb):
+    env = AtariVecEnv(tiny_config(tmp_path, num_envs=2, max_episode_steps=25), with_rgb=with_rgb)
+    obs = env.reset(seed=0)
     for t in range(25):
-        _, _, term, trunc, _ = env.step(np.zeros(2, dtype=np.int64))
+        prev = obs
+        obs, _, term, trunc, info = env.step(np.zeros(2, dtype=np.int64))
     assert trunc.all() and not term.any()
+    final = info["final_obs"]
+    if with_rgb:  # our stack: the older frames shifted on, the last one from ALE's final frame
+        assert final.shape == (2, 4, 84, 84) and np.array_equal(final[:, :3], prev[:, 1:])
+        assert (obs[:, :3] == 0).all()  # the new episode's stack starts cleared
     env.close()

@@ -150,10 +150,14 @@ class AtariVecEnv:
         self._stack[:, :-1] = self._stack[:, 1:]
         self._stack[reset_mask, :-1] = 0
         for i, frame in enumerate(frames[:, 0]):
-            gray = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)  # 0.299 R + 0.587 G + 0.114 B
-            self._stack[i, -1] = cv2.resize(gray, (84, 84), interpolation=cv2.INTER_AREA)
+            self._stack[i, -1] = self._gray84(frame)
             self._rgb_hwc[i] = cv2.resize(frame, (160, 160), interpolation=cv2.INTER_AREA)
         return self._stack.copy()
+
+    @staticmethod
+    def _gray84(frame: np.ndarray) -> np.ndarray:
+        """(210,160,3) RGB -> (84,84) gray: 0.299 R + 0.587 G + 0.114 B, area resize."""
+        return cv2.resize(cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY), (84, 84), interpolation=cv2.INTER_AREA)
 
     def reset(self, seed: int) -> np.ndarray:
         obs, _ = self._env.reset(seed=int(seed))
@@ -165,10 +169,14 @@ class AtariVecEnv:
         obs, reward, terminated, truncated, info = self._env.step(np.asarray(actions, dtype=np.int64))
         if self.provides_rgb:
             done = np.logical_or(terminated, truncated)
-            final_last = self._stack.copy()
+            final = None
+            if done.any():  # the ended episodes' last stack: older frames shifted, ALE's final frame added
+                final = np.concatenate([self._stack[:, 1:], np.zeros_like(self._stack[:, :1])], 1)
+                for i in np.flatnonzero(done):
+                    final[i, -1] = self._gray84(info["final_obs"][i, 0])
             obs = self._ingest_rgb(obs, done)
-            if done.any():
-                info = dict(info, final_obs=final_last)  # best effort: the stack before the last frame
+            if final is not None:
+                info = dict(info, final_obs=final)
         return obs, reward.astype(np.float32), terminated, truncated, info
 
     def rgb(self) -> np.ndarray:
