@@ -190,7 +190,7 @@ class Trainer:
         """
         cfg = self.cfg
         steps = cfg.obs_norm_init_iters * cfg.num_steps
-        if cfg.bonus == "none" or steps == 0:
+        if not self.bonus.needs_input_stats or steps == 0:
             self.stats_initialised = True
             return
         rng = np.random.default_rng(cfg.seed + 7919)

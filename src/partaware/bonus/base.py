@@ -32,6 +32,9 @@ class Bonus(ABC):
         self.num_actions = num_actions
         self.device = device
 
+    #: whether the random-agent phase should feed :meth:`init_stats` (False: skip the phase)
+    needs_input_stats: bool = True
+
     @classmethod
     def uses_rgb(cls, cfg: TrainConfig) -> bool:
         """Whether this bonus, so configured, reads ``rollout.rgb`` (the env must then provide RGB)."""
@@ -67,6 +70,7 @@ class NoBonus(Bonus):
     """``none``: plain PPO through the same loop; the intrinsic head learns to predict zero."""
 
     name = "none"
+    needs_input_stats = False
 
     def score(self, rollout: Rollout) -> torch.Tensor:
         return torch.zeros_like(rollout.ext_rewards)
