@@ -173,8 +173,9 @@ def run_bench(base: TrainConfig, bonuses: list[str], idm_inputs: list[str], iter
         for r in results:
             if "full_loop_sps" in r:
                 r["full_over_rnd"] = r["full_loop_sps"] / rnd["full_loop_sps"]
-    return {"machine": machine_info(torch.device("cuda" if base.device.startswith("cuda") or
-                                                 (base.device == "auto" and torch.cuda.is_available()) else "cpu")),
+    from .train import resolve_device
+
+    return {"machine": machine_info(resolve_device(base.device)),
             "config": {"game": base.game, "num_envs": base.num_envs, "num_steps": base.num_steps,
                        "update_epochs": base.update_epochs, "num_minibatches": base.num_minibatches,
                        "iterations": iterations, "init_iters": init_iters,
