@@ -26,6 +26,10 @@ class CheckpointError(RuntimeError):
     """No usable checkpoint, or one that does not belong to this run."""
 
 
+class UntrustedCheckpointError(CheckpointError):
+    """A file holding objects other than tensors and plain values: refused, never loaded."""
+
+
 def _fsync_dir(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -100,7 +104,7 @@ def load_file(path: Path, map_location: str | torch.device = "cpu") -> dict[str,
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as exc:
-        raise CheckpointError(f"{path}: refused, it holds objects other than tensors and plain values "
+        raise UntrustedCheckpointError(f"{path}: refused, it holds objects other than tensors and plain values "
                               f"(weights_only load): {str(exc).splitlines()[0]}") from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
         raise CheckpointError(f"{path}: unreadable (truncated or corrupt): {str(exc).splitlines()[0]}") from None
@@ -118,9 +122,9 @@ def load_latest(run_dir: Path, map_location: str | torch.device = "cpu") -> tupl
     for path in reversed(paths):
         try:
             return load_file(path, map_location), path
+        except UntrustedCheckpointError:
+            raise  # never fall back silently past a crafted file
         except CheckpointError as exc:
-            if "refused" in str(exc):
-                raise
             errors.append(str(exc))
             print(f"partaware: warning: {exc}; trying an older checkpoint", file=sys.stderr)
     raise CheckpointError("no loadable checkpoint: " + "; ".join(errors))
