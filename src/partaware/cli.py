@@ -114,7 +114,83 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--torch-threads", type=int, default=0, help="torch threads (0 = the trainer's default)")
     bench.add_argument("--no-channels-last", dest="channels_last", action="store_false", help="NCHW convolutions")
     bench.add_argument("--json", default=None, help="also write the report as JSON to this file")
+    nov = sub.add_parser("novelty", help="measure whether each bonus sees where the agent is: novelty ROC-AUC "
+                         "of familiar vs novel agent positions, no RL (see README)",
+                         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                         description="Collect transitions, split them by the agent's position into familiar and "
+                         "novel, train the IDM and every bonus's predictor on familiar states only, then score "
+                         "held-out familiar and novel states. Writes novelty.json, novelty.md and novelty.png.")
+    nov.add_argument("--quick", action="store_true", help="the small setting (2 seeds, short training; under 5 "
+                     "minutes on a 2-core CPU) instead of the full one")
+    nov.add_argument("--source", choices=("maze", "atari"), default="maze",
+                     help="SpriteMaze frames, or ALE frames with the agent's position read from RAM")
+    nov.add_argument("--game", default="Seaquest", help="ALE game for --source atari (positions from RAM: "
+                     "see partaware.atari_ram)")
+    nov.add_argument("--seed", type=int, default=1, help="first seed; the seeds are S, S+1, ...")
+    nov.add_argument("--num-seeds", type=int, default=None, help="seeds (default: 2 quick, 3 full)")
+    nov.add_argument("--out", default=None, help="output directory (default runs/novelty-<source>[-quick])")
+    nov.add_argument("--idm-input", choices=("gray84", "rgb160"), default="gray84",
+                     help="IDM input (gray84 by default here: 4.6x cheaper on a CPU)")
+    nov.add_argument("--transitions", type=int, default=None, help="transitions collected per seed")
+    nov.add_argument("--idm-steps", type=int, default=None, help="IDM training steps (batch 64)")
+    nov.add_argument("--predictor-steps", type=int, default=None, help="RND predictor steps per variant (batch 64)")
+    nov.add_argument("--split-x", type=float, default=None, help="familiar = agent centre x < this (84x84 "
+                     "pixels; default 42 for the maze, the median x for ALE)")
+    nov.add_argument("--bonus-lr", type=float, default=None, help="predictor learning rate (default: the "
+                     "trainer's --bonus-lr)")
+    nov.add_argument("--torch-threads", type=int, default=0, help="torch threads (0 = torch's default)")
+    nov.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
     return parser
+
+
+def _novelty(args: argparse.Namespace) -> int:
+    import dataclasses as dc
+
+    from .novelty import FULL, QUICK, run_novelty
+
+    settings = QUICK if args.quick else FULL
+    changes: dict[str, Any] = {}
+    for name in ("transitions", "idm_steps", "predictor_steps"):
+        value = getattr(args, name)
+        if value is not None:
+            if value < 1:
+                raise UsageError(f"--{name.replace('_', '-')} must be >= 1")
+            changes[name] = value
+    num_seeds = args.num_seeds if args.num_seeds is not None else len(settings.seeds)
+    if num_seeds < 1:
+        raise UsageError("--num-seeds must be >= 1")
+    changes["seeds"] = tuple(range(args.seed, args.seed + num_seeds))
+    settings = dc.replace(settings, **changes)
+    if settings.transitions < 10 * settings.held_out // 3:
+        settings = dc.replace(settings, held_out=max(10, settings.transitions // 10))
+    if args.bonus_lr is not None and not args.bonus_lr > 0:
+        raise UsageError("--bonus-lr must be > 0")
+    if args.source == "atari":
+        from .atari_ram import positions_supported
+        from .envs import check_game
+
+        check_game(args.game)
+        if not positions_supported(args.game):
+            raise UsageError(f"--game {args.game}: no RAM address of the agent's position is known for it "
+                             "(see partaware.atari_ram)")
+    out = Path(args.out or f"runs/novelty-{args.source}{'-' + args.game if args.source == 'atari' else ''}"
+               f"{'-quick' if args.quick else ''}")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} exists and is not a directory")
+    if args.torch_threads:
+        import torch
+
+        torch.set_num_threads(args.torch_threads)
+    from .novelty import markdown_table
+
+    try:
+        result = run_novelty(args.source, args.game, settings, out, args.idm_input, args.split_x,
+                             bonus_lr=args.bonus_lr, progress=args.progress)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    print(markdown_table(result))
+    print(f"wrote {out / 'novelty.md'}, {out / 'novelty.json'}, {out / 'novelty.png'}")
+    return 0
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -263,7 +339,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
-        commands = {"train": _train, "attention": _attention, "pretrain-idm": _pretrain_idm, "bench": _bench}
+        commands = {"train": _train, "attention": _attention, "pretrain-idm": _pretrain_idm, "bench": _bench,
+                    "novelty": _novelty}
         if args.command in commands:
             return commands[args.command](args)
         raise UsageError(f"unknown command {args.command}")

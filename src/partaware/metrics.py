@@ -142,3 +142,56 @@ class EpisodeTracker:
         if "returns" in state:
             self.returns[:] = state["returns"]
             self.lengths[:] = state["lengths"]
+
+
+class Coverage:
+    """Exploration coverage: the distinct position cells (and rooms) the learner has visited so far.
+
+    Works for any env whose ``step`` info reports ``"position"`` (N, 2) (and ``"room"`` (N,) where the
+    game has rooms). A position is binned into a cell of ``cell_size`` units per side (the env's
+    ``position_cell_px``: 1 for SpriteMaze, whose positions already are maze cells; a 10x10 grid of the
+    84x84 screen for ALE games read from RAM); a cell is (room, row, col). The positions before an
+    autoreset (``"final_position"``) count too, so the last cell of every episode is seen. Only the
+    learner's steps count, not the random agent that initialises the observation statistics.
+    """
+
+    def __init__(self, cell_size: float = 1.0):
+        if not cell_size > 0:
+            raise ValueError(f"cell_size must be > 0, got {cell_size}")
+        self.cell_size = float(cell_size)
+        self.cells: set[tuple[int, int, int]] = set()
+        self.rooms: set[int] = set()
+        self.has_rooms = False
+
+    def update(self, info: dict[str, Any]) -> None:
+        if "position" not in info:
+            return
+        for key, room_key in (("position", "room"), ("final_position", "final_room")):
+            if key not in info:
+                continue
+            pos = np.floor(np.asarray(info[key], dtype=np.float64) / self.cell_size).astype(np.int64)
+            if room_key in info:
+                self.has_rooms = True
+                room = np.asarray(info[room_key], dtype=np.int64).reshape(-1, 1)
+            else:
+                room = np.zeros((pos.shape[0], 1), dtype=np.int64)
+            keys = np.unique(np.concatenate([room, pos.reshape(-1, 2)], axis=1), axis=0)
+            self.cells.update(map(tuple, keys.tolist()))
+            self.rooms.update(keys[:, 0].tolist())
+
+    def metrics(self) -> dict[str, int]:
+        if not self.cells:
+            return {}
+        out = {"coverage/cells": len(self.cells)}
+        if self.has_rooms:
+            out["coverage/rooms"] = len(self.rooms)
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"cell_size": self.cell_size, "has_rooms": self.has_rooms,
+                "cells": sorted(self.cells), "rooms": sorted(self.rooms)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.cell_size, self.has_rooms = float(state["cell_size"]), bool(state["has_rooms"])
+        self.cells = {tuple(c) for c in state["cells"]}
+        self.rooms = set(state["rooms"])

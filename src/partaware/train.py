@@ -33,7 +33,7 @@ from .checkpoint import (CheckpointError, checkpoint_paths, load_latest, pack_nu
                          write_text_atomic)
 from .config import TrainConfig, save_json
 from .envs import VecEnv, make_env
-from .metrics import EpisodeTracker, RunLogger
+from .metrics import Coverage, EpisodeTracker, RunLogger
 from .networks import PolicyNet, use_channels_last
 from .normalize import IntrinsicRewardScaler
 from .ppo import NonFiniteError, act, ppo_step
@@ -132,6 +132,7 @@ class Trainer:
         self.bonus = make_bonus(cfg, self.num_actions, self.device)
         self.int_scaler = IntrinsicRewardScaler(cfg.int_gamma, cfg.num_envs, self.device)
         self.episodes = EpisodeTracker(cfg.num_envs)
+        self.coverage = Coverage(getattr(self.env, "position_cell_px", 1.0))
         self.rollout = Rollout.allocate(cfg.num_steps, cfg.num_envs, self.with_rgb, self.device)
         self.iteration = 0
         self.global_step = 0
@@ -237,8 +238,9 @@ class Trainer:
                 action, logprob, v_ext, v_int = act(self.policy, self.obs)
             except NonFiniteError as exc:
                 raise NonFiniteError(f"{exc} at step {self.global_step} (update {self.iteration})") from None
-            next_obs, reward, terminated, truncated, _info = self.env.step(action.cpu().numpy())
+            next_obs, reward, terminated, truncated, info = self.env.step(action.cpu().numpy())
             done = np.logical_or(terminated, truncated)
+            self.coverage.update(info)
             ro.actions[t], ro.logprobs[t] = action, logprob
             ro.ext_values[t], ro.int_values[t] = v_ext, v_int
             ro.ext_rewards[t] = self._to_device(np.clip(reward, -1.0, 1.0))  # the learner clips
@@ -363,7 +365,7 @@ class Trainer:
             "bonus/raw_max": raw_bonus.max().item(), "bonus/scaled_mean": scaled.mean().item(),
             "bonus/scaled_max": scaled.max().item(),
             "ext_reward_mean": self.rollout.ext_rewards.mean().item(),
-            **losses, **self.bonus.diagnostics(self.rollout),
+            **self.coverage.metrics(), **losses, **self.bonus.diagnostics(self.rollout),
         }
         self.logger.log_update(row)
         return row
@@ -378,6 +380,7 @@ class Trainer:
             "stats_initialised": self.stats_initialised,
             "policy": self.policy.state_dict(), "optimizer": self.optimizer.state_dict(),
             "bonus": self.bonus.state_dict(), "int_scaler": self.int_scaler.state_dict(),
+            "coverage": self.coverage.state_dict(),
             "episodes": self.episodes.state_dict(include_running=env_state is not None),
             "rng": rng_state(), "logger": self.logger.state(),
             "env_state": env_state, "obs": self.obs if env_state is not None else None,
@@ -390,6 +393,7 @@ class Trainer:
         self.optimizer.load_state_dict(state["optimizer"])
         self.bonus.load_state_dict(state["bonus"])
         self.int_scaler.load_state_dict(state["int_scaler"])
+        self.coverage.load_state_dict(state["coverage"])
         self.episodes.load_state_dict(state["episodes"])
         if state["env_state"] is not None and hasattr(self.env, "set_state"):
             self.env.set_state(unpack_numpy(state["env_state"]))

@@ -106,8 +106,11 @@ class _IDMBonus(RNDBonus):
         return torch.cat(out) if out else torch.empty(0, *self.extra_shape, device=self.device)
 
     def inputs(self, rollout: Rollout, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        frame, _ = super().inputs(rollout, index)
-        code = self.code_norm.normalize(self.codes[index])
+        return self.net_input(rollout.next_frames.flatten(0, 1)[index], self.codes[index])
+
+    def net_input(self, frames: torch.Tensor, code: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        frame, _ = super().net_input(frames, None)
+        code = self.code_norm.normalize(code)
         if self.extra_channels:  # channel fusion: 7x7 -> 84x84, nearest (each cell is 12x12 pixels)
             # Written straight into the layout the convs want (no cat, then no second copy).
             fmt = torch.channels_last if self.cfg.channels_last else torch.contiguous_format

@@ -76,8 +76,12 @@ class RNDBonus(Bonus):
 
     # -- inputs ------------------------------------------------------------------------------
     def inputs(self, rollout: Rollout, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """The RND input of the samples ``index`` (flat t*N+n): whitened newest frame of s_{t+1}."""
-        frames = rollout.next_frames.flatten(0, 1)[index]
+        """The RND input of the samples ``index`` (flat t*N+n) of a scored rollout."""
+        return self.net_input(rollout.next_frames.flatten(0, 1)[index], None)
+
+    def net_input(self, frames: torch.Tensor, code: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Target/predictor input from raw frames (B, 1, 84, 84) uint8 (and, in subclasses, the raw extra
+        input, e.g. the code z): the whitened frame, and the extra vector of the ``concat`` fusion."""
         return self.obs_norm.normalize(frames), None
 
     def observe(self, rollout: Rollout) -> None:

@@ -1,0 +1,627 @@
+"""``partaware compare``: a budgeted multi-seed comparison of exploration bonuses.
+
+Every (bonus, seed) pair is one ordinary ``partaware train`` run in ``OUT/<bonus>-s<seed>``, launched as
+a child process. A run that reached the budget is skipped, one that exists but did not finish is
+continued with ``train --resume``, so a comparison that was killed is finished by running the same
+command again. The analysis (:func:`summarise`) reads nothing but the run directories:
+
+* coverage: ``coverage/cells`` of metrics.jsonl (distinct position cells visited so far) vs ``global_step``,
+* first-goal time: the ``global_step`` of the first episode in episodes.jsonl with return > 0
+  (``None`` when no episode scored within the budget),
+* the final ``return_mean_100``,
+
+aggregated per bonus over seeds (mean and a Student-t 95% confidence interval) into ``OUT/summary.json``,
+``OUT/summary.md`` and the figure ``OUT/compare.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from .config import BONUS_CHOICES, ConfigError, TrainConfig, load_json, resolve, validate
+
+DEFAULT_BONUSES = ("none", "rnd", "part-rnd")
+DEFAULT_SEEDS = (1, 2, 3)
+DEFAULT_NUM_ENVS = 16
+#: Calibrated so the default comparison (SpriteMaze, 3 bonuses x 3 seeds, 16 envs, --jobs 1) takes about
+#: 25 minutes on a 2-core CPU: 12 rollouts of 16 x 128 steps per run. Measured there: none ~360, rnd ~270,
+#: part-rnd ~120 agent steps/s with one torch thread, plus ~2 min per part-rnd run for the random-agent
+#: observation statistics (its IDM codes 102,400 RGB frames) and ~3 s start-up per run.
+DEFAULT_TOTAL_STEPS = 24_576
+COMPARE_FILE = "compare.json"
+SUMMARY_JSON = "summary.json"
+SUMMARY_MD = "summary.md"
+FIGURE = "compare.png"
+LOG_DIR = "logs"
+#: flags of ``train`` that the comparison sets itself (per run) and so may not come in through --train-arg
+_OWN_FLAGS = {"game": "--game", "bonus": "--bonus", "seed": "--seeds", "num_envs": "--num-envs",
+              "total_steps": "--total-steps", "run_dir": "--out"}
+_TAIL_LINES = 25
+
+
+# ---------------------------------------------------------------------------------------------
+# command line
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``compare`` subcommand to an argparse subparsers object; returns its parser."""
+    p = subparsers.add_parser(
+        "compare", help="train several bonuses over several seeds on one budget and compare their exploration",
+        description="Run `partaware train` for every (bonus, seed) into OUT/<bonus>-s<seed> (finished runs are "
+        "skipped, unfinished ones resumed), then write OUT/summary.json, OUT/summary.md and OUT/compare.png: "
+        "distinct position cells visited and first time an episode scored, mean and 95% CI over seeds.")
+    p.add_argument("--game", default=None, help="game to train on (default: SpriteMaze; with --plot-only: "
+                   "the comparison's)")
+    p.add_argument("--bonus", nargs="+", metavar="B", default=None,
+                   help=f"bonuses to compare, from {', '.join(BONUS_CHOICES)} (default: {' '.join(DEFAULT_BONUSES)}; "
+                   "with --plot-only: those found)")
+    p.add_argument("--seeds", nargs="+", type=int, metavar="S", default=None,
+                   help=f"seeds (default: {' '.join(map(str, DEFAULT_SEEDS))}; with --plot-only: those found)")
+    p.add_argument("--total-steps", type=int, default=None,
+                   help=f"agent steps per run, summed over envs (default: {DEFAULT_TOTAL_STEPS:,}, about 25 "
+                   "minutes for the default SpriteMaze comparison on 2 CPU cores; with --plot-only: the comparison's)")
+    p.add_argument("--num-envs", type=int, default=DEFAULT_NUM_ENVS, help=f"parallel environments per run (default: {DEFAULT_NUM_ENVS})")
+    p.add_argument("--jobs", type=int, default=1, help="runs trained at the same time (default: 1)")
+    p.add_argument("--out", default=None, help="comparison directory (default: runs/compare-<game>)")
+    p.add_argument("--train-arg", action="append", default=[], metavar="ARG",
+                   help="extra `partaware train` flag(s) for every run, repeatable; write the value with '=', "
+                   "e.g. --train-arg=--idm-input=gray84 or --train-arg='--num-steps 64'")
+    p.add_argument("--plot-only", action="store_true", help="train nothing: re-read the run directories and "
+                   "rewrite the summary and the figure")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
+                   help="show the overall progress bar (runs done / total; default: on)")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``partaware compare``. Bad input raises :class:`ConfigError` (a ValueError), one line."""
+    if args.plot_only:
+        return _plot_only(args)
+    plan = _plan(args)
+    out: Path = plan["out"]
+    out.mkdir(parents=True, exist_ok=True)
+    _write_json(out / COMPARE_FILE, {k: plan[k] for k in ("game", "bonuses", "seeds", "total_steps", "num_envs",
+                                                         "train_args")})
+    failed = _execute(plan["runs"], plan["jobs"], out / LOG_DIR, plan["progress"])
+    summary = summarise(out, bonuses=plan["bonuses"], seeds=plan["seeds"], total_steps=plan["total_steps"])
+    _report(summary, out)
+    if failed:
+        print(f"partaware: error: {len(failed)} of {len(plan['runs'])} runs failed: {', '.join(failed)} "
+              f"(logs in {out / LOG_DIR}); run the same command again to retry them", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _plot_only(args: argparse.Namespace) -> int:
+    out = Path(args.out) if args.out else Path("runs") / f"compare-{_short(args.game or 'SpriteMaze')}"
+    if not out.is_dir():
+        raise ConfigError(f"--plot-only: {out} is not a directory; pass the comparison's --out")
+    saved = _read_json(out / COMPARE_FILE) or {}
+    summary = summarise(out, bonuses=args.bonus or saved.get("bonuses"), seeds=args.seeds or saved.get("seeds"),
+                        total_steps=args.total_steps or saved.get("total_steps"))
+    if not summary["runs"]:
+        raise ConfigError(f"--plot-only: no run directories with metrics in {out}")
+    _report(summary, out)
+    return 0
+
+
+def _short(game: str) -> str:
+    return game.removeprefix("ALE/").split("-")[0]
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _train_args(raw: Sequence[str]) -> tuple[list[str], dict[str, Any]]:
+    """Split the --train-arg values into tokens and parse them with the real ``train`` parser."""
+    from .cli import UsageError, build_parser
+
+    tokens = [tok for value in raw for tok in shlex.split(value)]
+    try:
+        parsed = build_parser().parse_args(["train", *tokens])
+    except UsageError as exc:
+        raise ConfigError(f"--train-arg: {exc}") from None
+    if parsed.resume is not None or parsed.overwrite:
+        raise ConfigError("--train-arg: --resume and --overwrite are chosen by compare itself for each run")
+    given = {f.name: getattr(parsed, f.name) for f in dataclasses.fields(TrainConfig) if hasattr(parsed, f.name)}
+    own = [f"{_flag(k)} (use compare's {v})" for k, v in _OWN_FLAGS.items() if k in given]
+    if own:
+        raise ConfigError(f"--train-arg: compare sets these itself: {', '.join(own)}")
+    given.pop("progress", None)  # children never draw bars: their output is not streamed
+    return tokens, given
+
+
+def _plan(args: argparse.Namespace) -> dict[str, Any]:
+    """Check everything and decide, per run, skip / resume / start. Nothing is created here."""
+    from .cli import RESUME_OVERRIDES
+    from .envs import check_game
+
+    game = args.game or "SpriteMaze"
+    bonuses = list(args.bonus or DEFAULT_BONUSES)
+    seeds = list(args.seeds or DEFAULT_SEEDS)
+    total = DEFAULT_TOTAL_STEPS if args.total_steps is None else args.total_steps
+    for b in bonuses:
+        if b not in BONUS_CHOICES:
+            raise ConfigError(f"unknown bonus {b!r}; choose from {', '.join(BONUS_CHOICES)}")
+    for name, values in (("--bonus", bonuses), ("--seeds", seeds)):
+        dups = sorted({v for v in values if values.count(v) > 1}, key=str)
+        if dups:
+            raise ConfigError(f"{name} lists {', '.join(map(str, dups))} more than once")
+    if args.num_envs < 1:
+        raise ConfigError(f"--num-envs must be >= 1, got {args.num_envs}")
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
+    check_game(game)
+    tokens, given = _train_args(args.train_arg)
+    base = resolve(TrainConfig(game=game, num_envs=args.num_envs, total_steps=max(total, 1), **given))
+    if total < base.batch_size:
+        raise ConfigError(f"--total-steps {total} is less than one rollout (num_envs x num_steps = "
+                          f"{base.num_envs} x {base.num_steps} = {base.batch_size})")
+    out = Path(args.out) if args.out else Path("runs") / f"compare-{_short(game)}"
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} exists and is not a directory")
+
+    threads = [] if "torch_threads" in given else ["--torch-threads", "1"]
+    resume_flags = [tok for k in RESUME_OVERRIDES if k in given and k != "total_steps"
+                    for tok in _as_flag(k, given[k])]
+    runs = []
+    for bonus in bonuses:
+        for seed in seeds:
+            name = f"{bonus}-s{seed}"
+            run_dir = out / name
+            cfg = dataclasses.replace(base, bonus=bonus, seed=seed, run_dir=str(run_dir))
+            validate(cfg)
+            state = _run_state(run_dir, cfg)
+            if state == "start":
+                cmd = ["train", "--game", game, "--bonus", bonus, "--seed", str(seed), "--num-envs",
+                       str(args.num_envs), "--total-steps", str(total), "--run-dir", str(run_dir), *tokens,
+                       *threads, "--no-progress"]
+            else:
+                cmd = ["train", "--resume", str(run_dir), "--total-steps", str(total), *resume_flags, *threads,
+                       "--no-progress"]
+            runs.append({"name": name, "bonus": bonus, "seed": seed, "dir": run_dir, "state": state, "args": cmd})
+    return {"out": out, "game": game, "bonuses": bonuses, "seeds": seeds, "total_steps": total,
+            "num_envs": args.num_envs, "train_args": tokens, "jobs": args.jobs, "runs": runs,
+            "progress": getattr(args, "progress", True)}
+
+
+def _as_flag(name: str, value: Any) -> list[str]:
+    if isinstance(value, bool):
+        return [_flag(name) if value else "--no-" + name.replace("_", "-")]
+    return [_flag(name), str(value)]
+
+
+def _run_state(run_dir: Path, want: TrainConfig) -> str:
+    """'done', 'resume' or 'start' for a run directory; refuses one that belongs to another experiment."""
+    from .cli import RESUME_OVERRIDES
+
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"{run_dir} exists and is not a directory")
+    if not run_dir.is_dir() or not any(run_dir.iterdir()):
+        return "start"
+    if not (run_dir / "config.json").is_file():
+        raise ConfigError(f"{run_dir} exists but has no config.json (not a partaware run); move it away")
+    try:
+        have = load_json(run_dir / "config.json")
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"{run_dir}/config.json is unreadable: {exc}") from None
+    for f in dataclasses.fields(TrainConfig):
+        if f.name in RESUME_OVERRIDES or f.name == "run_dir":
+            continue
+        if getattr(have, f.name) != getattr(want, f.name):
+            raise ConfigError(f"{run_dir} was trained with {_flag(f.name)} {getattr(have, f.name)!r} but this "
+                              f"comparison asks for {getattr(want, f.name)!r}; use another --out or remove {run_dir}")
+    last = _last_step(run_dir)
+    return "done" if last is not None and last >= want.total_steps else "resume"
+
+
+# ---------------------------------------------------------------------------------------------
+# running the children
+def _child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    src = str(Path(__file__).resolve().parent.parent)  # the children import this very copy of partaware
+    env["PYTHONPATH"] = src + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+def _child_command(r: dict[str, Any]) -> list[str]:
+    # `python -m partaware.cli` works: cli.py ends in `if __name__ == "__main__": sys.exit(main())`.
+    return [sys.executable, "-m", "partaware.cli", *r["args"]]
+
+
+def _execute(runs: list[dict[str, Any]], jobs: int, log_dir: Path, progress: bool) -> list[str]:
+    """Train the runs not yet done, ``jobs`` at a time; returns the names of those that failed."""
+    from tqdm import tqdm
+
+    todo = [r for r in runs if r["state"] != "done"]
+    log_dir.mkdir(parents=True, exist_ok=True)
+    bar = tqdm(total=len(runs), initial=len(runs) - len(todo), unit="run", desc="compare", dynamic_ncols=True,
+               disable=not progress, file=sys.stderr)
+    running: list[tuple[dict[str, Any], subprocess.Popen, Any, Any]] = []
+    failed: list[str] = []
+    env = _child_env()
+
+    def launch(r: dict[str, Any]) -> None:
+        out_fh = open(log_dir / f"{r['name']}.out", "a")
+        err_fh = open(log_dir / f"{r['name']}.err", "a")
+        stamp = f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} {r['state']}: partaware {shlex.join(r['args'])}\n"
+        for fh in (out_fh, err_fh):
+            fh.write(stamp)
+            fh.flush()
+        # A session of its own: a Ctrl-C on the terminal reaches compare only, which then asks each child
+        # once (SIGTERM) to checkpoint and stop; a second signal would make the trainer stop without one.
+        proc = subprocess.Popen(_child_command(r), stdout=out_fh, stderr=err_fh,
+                                stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+        running.append((r, proc, out_fh, err_fh))
+
+    def names() -> str:
+        return ", ".join(r["name"] for r, *_ in running)
+
+    previous = _sigterm_as_interrupt()
+    try:
+        while todo or running:
+            while todo and len(running) < jobs:
+                launch(todo.pop(0))
+                bar.set_postfix_str(names())
+            time.sleep(0.2)
+            for item in list(running):
+                r, proc, out_fh, err_fh = item
+                if proc.poll() is None:
+                    continue
+                running.remove(item)
+                out_fh.close()
+                err_fh.close()
+                if proc.returncode != 0:
+                    failed.append(r["name"])
+                    tail = _tail(log_dir / f"{r['name']}.err", _TAIL_LINES)
+                    tqdm.write("".join(f"  {r['name']}| {line}\n" for line in tail), file=sys.stderr, end="")
+                    tqdm.write(f"partaware: error: run {r['name']} failed with exit status {proc.returncode} "
+                               f"(log: {log_dir / (r['name'] + '.err')}); continuing with the others",
+                               file=sys.stderr)
+                bar.update(1)
+                bar.set_postfix_str(names())
+    except KeyboardInterrupt:
+        bar.close()
+        print(f"partaware: interrupted; asking {len(running)} running run(s) to checkpoint and stop "
+              "(run the same command again to continue)", file=sys.stderr)
+        for _, proc, _, _ in running:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for _, proc, out_fh, err_fh in running:
+            try:
+                proc.wait()
+            except KeyboardInterrupt:  # a second Ctrl-C: do not wait for the checkpoints
+                for _, p, _, _ in running:
+                    if p.poll() is None:
+                        p.kill()
+            out_fh.close()
+            err_fh.close()
+        raise
+    finally:
+        _restore_sigterm(previous)
+        bar.close()
+    return failed
+
+
+def _sigterm_as_interrupt() -> Any:
+    def handler(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    try:
+        return signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        return None
+
+
+def _restore_sigterm(previous: Any) -> None:
+    if previous is not None:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _tail(path: Path, n: int) -> list[str]:
+    """The last n lines of the newest attempt in a log (attempts start with a '--- ' header)."""
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return []
+    starts = [i for i, line in enumerate(lines) if line.startswith("--- ")]
+    if starts:
+        lines = lines[starts[-1] + 1:]
+    return lines[-n:]
+
+
+# ---------------------------------------------------------------------------------------------
+# reading run directories
+def _read_jsonl(path: Path) -> list[dict[str, Any]]:
+    rows = []
+    if not path.is_file():
+        return rows
+    with open(path) as fh:
+        for line in fh:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:  # a half-written last row of a killed run
+                break
+    return rows
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _last_step(run_dir: Path) -> int | None:
+    rows = _read_jsonl(run_dir / "metrics.jsonl")
+    steps = [r["global_step"] for r in rows if isinstance(r.get("global_step"), (int, float))]
+    return int(max(steps)) if steps else None
+
+
+def _read_run(run_dir: Path, budget: int | None) -> dict[str, Any] | None:
+    """One run's curves and scalars, cut at the budget (through the first update at or past it)."""
+    cfg = _read_json(run_dir / "config.json") or {}
+    rows = [r for r in _read_jsonl(run_dir / "metrics.jsonl") if isinstance(r.get("global_step"), (int, float))]
+    if not rows:
+        return None
+    rows.sort(key=lambda r: r["global_step"])
+    if budget is not None:
+        past = [i for i, r in enumerate(rows) if r["global_step"] >= budget]
+        if past:
+            rows = rows[:past[0] + 1]
+    last_step = int(rows[-1]["global_step"])
+    cover = [(int(r["global_step"]), int(r["coverage/cells"])) for r in rows if r.get("coverage/cells") is not None]
+    rooms = [r["coverage/rooms"] for r in rows if r.get("coverage/rooms") is not None]
+    first_goal = None
+    for ep in _read_jsonl(run_dir / "episodes.jsonl"):
+        step, ret = ep.get("global_step"), ep.get("return")
+        if step is None or ret is None or step > last_step:
+            continue
+        if ret > 0 and (first_goal is None or step < first_goal):
+            first_goal = int(step)
+    return {
+        "dir": str(run_dir), "bonus": cfg.get("bonus"), "seed": cfg.get("seed"), "game": cfg.get("game"),
+        "steps": last_step, "finished": budget is None or last_step >= budget,
+        "coverage": {"global_step": [s for s, _ in cover], "cells": [c for _, c in cover]} if cover else None,
+        "final_cells": cover[-1][1] if cover else None, "final_rooms": rooms[-1] if rooms else None,
+        "first_goal_step": first_goal, "final_return_mean_100": rows[-1].get("return_mean_100"),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# statistics
+#: two-sided 95% Student-t quantiles t_{0.975, df}. scipy is not a dependency of partaware; when it is
+#: importable :func:`t975` uses scipy.stats.t.ppf, otherwise this table (df 1..30, the standard values, checked
+#: to 1e-10 by integrating the t density) and, past 30, the Cornish-Fisher expansion around the normal
+#: quantile (error < 1e-5 there).
+_T975 = (12.706204736, 4.302652730, 3.182446305, 2.776445105, 2.570581836, 2.446911851, 2.364624252,
+         2.306004135, 2.262157163, 2.228138852, 2.200985160, 2.178812830, 2.160368656, 2.144786688,
+         2.131449546, 2.119905299, 2.109815578, 2.100922040, 2.093024054, 2.085963447, 2.079613845,
+         2.073873068, 2.068657610, 2.063898562, 2.059538553, 2.055529439, 2.051830516, 2.048407142,
+         2.045229642, 2.042272456)
+
+
+def t975(df: int) -> float:
+    """The 0.975 quantile of Student's t with ``df`` degrees of freedom (for a two-sided 95% CI)."""
+    if df < 1:
+        raise ValueError(f"degrees of freedom must be >= 1, got {df}")
+    try:
+        from scipy.stats import t as student_t  # exact, when scipy happens to be installed
+    except ImportError:
+        student_t = None
+    if student_t is not None:
+        return float(student_t.ppf(0.975, df))
+    if df <= len(_T975):
+        return _T975[df - 1]
+    z = 1.959963984540054
+    return z + (z ** 3 + z) / (4 * df) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * df ** 2)
+
+
+def mean_ci(values: Sequence[float]) -> dict[str, Any]:
+    """Mean and 95% CI over seeds: mean +- t_{0.975, n-1} * s / sqrt(n), s the sample std (ddof 1).
+    The interval is ``None`` for fewer than two values."""
+    xs = [float(v) for v in values if v is not None]
+    n = len(xs)
+    if n == 0:
+        return {"n": 0, "mean": None, "ci95": None}
+    mean = sum(xs) / n
+    if n < 2:
+        return {"n": 1, "mean": mean, "ci95": None}
+    sd = math.sqrt(sum((x - mean) ** 2 for x in xs) / (n - 1))
+    half = t975(n - 1) * sd / math.sqrt(n)
+    return {"n": n, "mean": mean, "ci95": [mean - half, mean + half]}
+
+
+def _median(xs: Sequence[float]) -> float:
+    s = sorted(xs)
+    mid = len(s) // 2
+    return float(s[mid]) if len(s) % 2 else (s[mid - 1] + s[mid]) / 2
+
+
+def _sort_key(bonus: str) -> tuple[int, str]:
+    return (BONUS_CHOICES.index(bonus) if bonus in BONUS_CHOICES else len(BONUS_CHOICES), bonus)
+
+
+def summarise(out_dir: Path | str, bonuses: Sequence[str] | None = None, seeds: Sequence[int] | None = None,
+              total_steps: int | None = None) -> dict[str, Any]:
+    """Read every run directory under ``out_dir`` (a folder with config.json and metrics.jsonl) and aggregate
+    per bonus over seeds. ``bonuses``/``seeds`` keep only those; the budget is ``total_steps``, else the
+    comparison's compare.json, else the longest run. Returns a JSON-ready dict (see summary.json)."""
+    out = Path(out_dir)
+    saved = _read_json(out / COMPARE_FILE) or {}
+    if total_steps is None:
+        total_steps = saved.get("total_steps")
+    found = []
+    for d in sorted(p for p in out.iterdir() if p.is_dir()) if out.is_dir() else []:
+        if not (d / "config.json").is_file():
+            continue
+        r = _read_run(d, total_steps)
+        if r is None or r["bonus"] is None:
+            continue
+        if (bonuses is not None and r["bonus"] not in bonuses) or (seeds is not None and r["seed"] not in seeds):
+            continue
+        found.append(r)
+    budget = total_steps if total_steps is not None else max((r["steps"] for r in found), default=0)
+    order = list(bonuses) if bonuses is not None else sorted({r["bonus"] for r in found}, key=_sort_key)
+    games = sorted({r["game"] for r in found if r["game"]})
+    per_bonus: dict[str, Any] = {}
+    for bonus in order:
+        rs = sorted((r for r in found if r["bonus"] == bonus), key=lambda r: r["seed"])
+        if not rs:
+            continue
+        goals = [r["first_goal_step"] for r in rs]
+        reached = [g for g in goals if g is not None]
+        returns = [r["final_return_mean_100"] for r in rs]
+        censored = [budget if g is None else g for g in goals]
+        med = _median(censored)
+        per_bonus[bonus] = {
+            "seeds": [r["seed"] for r in rs], "n": len(rs), "unfinished_seeds": [r["seed"] for r in rs
+                                                                               if not r["finished"]],
+            "final_cells": mean_ci([r["final_cells"] for r in rs]),
+            "first_goal": {
+                "per_seed": {str(r["seed"]): g for r, g in zip(rs, goals)},
+                "reached": len(reached), "fraction_reached": len(reached) / len(rs),
+                # never-reached seeds count as the budget here, so the median is a lower bound when it is one of them
+                "median_step_never_reached_as_budget": med,
+                "median_is_censored": sum(g is None for g in goals) * 2 >= len(rs),
+                "mean_of_reached": mean_ci(reached),
+            },
+            "final_return_mean_100": mean_ci(returns),
+        }
+    game = games[0] if len(games) == 1 else (games or saved.get("game", "?"))
+    return {"game": game, "total_steps": budget, "out": str(out),
+            "t_quantiles": "scipy.stats.t" if _have_scipy() else "built-in table",
+            "bonuses": per_bonus, "runs": found}
+
+
+def _have_scipy() -> bool:
+    try:
+        import scipy.stats  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+# ---------------------------------------------------------------------------------------------
+# writing
+def _write_json(path: Path, data: Any) -> None:
+    from .checkpoint import write_text_atomic
+
+    write_text_atomic(path, json.dumps(data, indent=2) + "\n")
+
+
+def _fmt(x: float | None, digits: int = 1) -> str:
+    return "n/a" if x is None else f"{x:,.{digits}f}"
+
+
+def summary_markdown(summary: dict[str, Any]) -> str:
+    lines = [f"# {summary['game']}: {len(summary['bonuses'])} bonuses, budget {summary['total_steps']:,} steps",
+             "",
+             "| bonus | seeds | final cells mean [95% CI] | goal reached | median first-goal step | "
+             "final return_mean_100 |",
+             "|---|---|---|---|---|---|"]
+    for bonus, b in summary["bonuses"].items():
+        cells = b["final_cells"]
+        if cells["mean"] is None:
+            cell_txt = "n/a"
+        elif cells["ci95"] is None:
+            cell_txt = f"{cells['mean']:.1f} [n=1]"
+        else:
+            cell_txt = f"{cells['mean']:.1f} [{cells['ci95'][0]:.1f}, {cells['ci95'][1]:.1f}]"
+        g = b["first_goal"]
+        med = g["median_step_never_reached_as_budget"]
+        med_txt = f">= {med:,.0f}" if g["median_is_censored"] else f"{med:,.0f}"
+        ret = b["final_return_mean_100"]
+        ret_txt = "n/a" if ret["mean"] is None else f"{ret['mean']:.2f} ({ret['n']}/{b['n']} seeds)"
+        seeds = " ".join(map(str, b["seeds"])) + (f" (unfinished: {' '.join(map(str, b['unfinished_seeds']))})"
+                                                  if b["unfinished_seeds"] else "")
+        lines.append(f"| {bonus} | {seeds} | {cell_txt} | {g['reached']}/{b['n']} | {med_txt} | {ret_txt} |")
+    lines += ["",
+              "- final cells: distinct position cells visited by the end of the budget (`coverage/cells`); mean "
+              f"over seeds, 95% CI from Student's t ({summary['t_quantiles']}).",
+              "- goal reached: seeds with an episode of return > 0 within the budget.",
+              "- median first-goal step: median over seeds of the `global_step` of the first such episode, "
+              "**a seed that never reached the goal counted as the budget** (`>=` when that makes the median "
+              "only a lower bound).",
+              "- final return_mean_100: mean over the seeds that finished any episode (k/n) of the mean return of "
+              "their last 100 episodes.", ""]
+    return "\n".join(lines)
+
+
+def plot(summary: dict[str, Any], path: Path | str) -> Path:
+    """Coverage vs steps (mean and 95% CI band per bonus) and the fraction of seeds that reached the goal."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    budget = summary["total_steps"]
+    fig, (ax_c, ax_g) = plt.subplots(1, 2, figsize=(12, 4.5))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    any_cover = False
+    for i, (bonus, b) in enumerate(summary["bonuses"].items()):
+        color = colors[i % len(colors)]
+        rs = [r for r in summary["runs"] if r["bonus"] == bonus]
+        curves = [r["coverage"] for r in rs if r["coverage"]]
+        if curves:
+            any_cover = True
+            # the common grid: every step any seed logged; a seed counts only inside its own logged range
+            grid = np.unique(np.concatenate([c["global_step"] for c in curves]))
+            ys = np.full((len(curves), len(grid)), np.nan)
+            for k, c in enumerate(curves):
+                x, y = np.asarray(c["global_step"], float), np.asarray(c["cells"], float)
+                inside = (grid >= x[0]) & (grid <= x[-1])
+                ys[k, inside] = np.interp(grid[inside], x, y)
+            stats = [mean_ci(col[~np.isnan(col)]) for col in ys.T]  # every grid step is some seed's
+            mean = np.array([st["mean"] for st in stats])
+            lo = np.array([st["ci95"][0] if st["ci95"] else st["mean"] for st in stats])
+            hi = np.array([st["ci95"][1] if st["ci95"] else st["mean"] for st in stats])
+            ax_c.plot(grid, mean, color=color, label=f"{bonus} (n={len(curves)})")
+            if len(curves) > 1:
+                ax_c.fill_between(grid, lo, hi, color=color, alpha=0.2, linewidth=0)
+        goals = sorted(g for g in b["first_goal"]["per_seed"].values() if g is not None)
+        xs = [0, *goals, budget]
+        ys_frac = [0, *[(k + 1) / b["n"] for k in range(len(goals))], len(goals) / b["n"]]
+        ax_g.step(xs, ys_frac, where="post", color=color, label=f"{bonus} ({len(goals)}/{b['n']})")
+        if goals:
+            ax_g.plot(goals, ys_frac[1:-1], "o", color=color, markersize=4)
+    if not any_cover:
+        ax_c.text(0.5, 0.5, "no coverage/cells in these runs\n(the env reports no position)", ha="center",
+                  va="center", transform=ax_c.transAxes)
+    ax_c.set(xlabel="environment steps (agent steps, all envs)", ylabel="distinct position cells visited",
+             title="coverage: mean and 95% CI over seeds")
+    ax_g.set(xlabel="environment steps (agent steps, all envs)", ylabel="fraction of seeds that reached the goal",
+             title="first episode with return > 0", ylim=(-0.03, 1.03), xlim=(0, budget or None))
+    for ax in (ax_c, ax_g):
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="best", fontsize=8)
+    fig.suptitle(f"{summary['game']}: budget {budget:,} steps per run")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _report(summary: dict[str, Any], out: Path) -> None:
+    _write_json(out / SUMMARY_JSON, summary)
+    md = summary_markdown(summary)
+    (out / SUMMARY_MD).write_text(md)
+    plot(summary, out / FIGURE)
+    print(md)
+    print(f"wrote {out / SUMMARY_JSON}, {out / SUMMARY_MD}, {out / FIGURE}")

@@ -1,0 +1,491 @@
+"""``partaware novelty``: does the code z make the bonus see the small part of the screen that matters?
+
+The paper's premise (Section III-B, IV-A): RND's fixed random target barely changes when only the
+agent's small sprite moves, so a state with the agent somewhere new earns a bonus little higher than
+a familiar one; feeding the attention code z next to the frame (Eq. 14) should make the bonus
+sensitive to where the agent is. This experiment measures that without any RL:
+
+1. collect transitions (s_t, a_t, s_{t+1}) and the agent's position in s_{t+1}, from SpriteMaze
+   (agents placed uniformly over the maze, then random walks) or from an ALE game whose agent
+   position is read from RAM (random policy);
+2. split the states by the agent's position: familiar = the agent's centre left of ``split_x``, novel =
+   the rest; the familiar states are split again into training and held-out;
+3. train one attention IDM (Eq. 8-12) on the familiar training transitions;
+4. for every bonus variant, a fresh RND target and predictor: input statistics and predictor training
+   on familiar training states only, the predictor's loss and held-out AUC recorded along the way;
+5. score held-out familiar and novel states and report the ROC-AUC of the bonus as a detector of novel
+   positions (novel = positive), the ratio of mean bonus novel / familiar, and the AUC split by novel
+   states whose code cell (7x7 grid over the 84x84 frame, plus the room) never holds a familiar
+   training state and those that share a cell with one.
+
+Two control rows bracket the method: ``rnd`` (no code) below, and ``oracle`` above, whose z marks the
+7x7 cell of the agent's true centre (what a perfect attention map would give at n = 1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from .bonus.attention import AttentionIDM
+from .bonus.registry import make_bonus
+from .config import TrainConfig, resolve
+
+#: side of the code grid (the IDM's 7x7 map) over the 84x84 frame
+GRID = 7
+FRAME = 84
+
+
+# ----------------------------------------------------------------------------------------- data
+@dataclass
+class Transitions:
+    """B transitions; the frame/position entries describe s_{t+1}, the state the bonus scores."""
+
+    frames: torch.Tensor  # uint8 (B, 1, 84, 84): newest gray frame of s_{t+1}, RND's input
+    idm_prev: torch.Tensor  # uint8 (B, C, H, W): IDM view of s_t
+    idm_next: torch.Tensor  # uint8 (B, C, H, W): IDM view of s_{t+1}
+    actions: torch.Tensor  # int64 (B,)
+    position: torch.Tensor  # float32 (B, 2): agent centre (y, x) in 84x84 frame pixels
+    room: torch.Tensor  # int64 (B,): 0 where the game has no rooms
+
+    def __len__(self) -> int:
+        return self.actions.shape[0]
+
+    def __getitem__(self, index: torch.Tensor) -> "Transitions":
+        return Transitions(**{k: v[index] for k, v in self.__dict__.items()})
+
+    @staticmethod
+    def cat(parts: list["Transitions"]) -> "Transitions":
+        return Transitions(**{k: torch.cat([getattr(p, k) for p in parts]) for k in parts[0].__dict__})
+
+
+def code_cell(position: torch.Tensor) -> torch.Tensor:
+    """(B, 2) (y, x) frame pixels -> (B,) flat index of the 7x7 code cell holding that point."""
+    rc = (position.clamp(0, FRAME - 1e-3) * GRID / FRAME).long()
+    return rc[:, 0] * GRID + rc[:, 1]
+
+
+def oracle_code(position: torch.Tensor) -> torch.Tensor:
+    """The upper-bound control: z with a single 1 at the agent's true cell, (B, 1, 7, 7) float."""
+    z = torch.zeros(position.shape[0], GRID * GRID)
+    z[torch.arange(position.shape[0]), code_cell(position)] = 1.0
+    return z.view(-1, 1, GRID, GRID)
+
+
+def _idm_view(stack: np.ndarray, rgb: np.ndarray | None) -> np.ndarray:
+    return rgb if rgb is not None else stack[:, -1:]
+
+
+def collect_maze(seed: int, num: int, idm_input: str, num_envs: int = 32, walk: int = 16,
+                 maze_size: int = 10) -> Transitions:
+    """SpriteMaze transitions covering every cell: every ``walk`` steps all agents are put on uniformly
+    random cells (through the env's saved state), then take uniformly random actions. Transitions
+    that end an episode (the goal, or the step cap) are dropped: their s_{t+1} is a reset frame.
+
+    ``maze_size`` 10 gives 8-pixel maze cells, finer than the 12-pixel code cells, so some novel
+    positions share a code cell with familiar ones (the split the report needs); the default
+    training maze (7x7) has cells that coincide with the code grid.
+    """
+    from .maze import SpriteMazeVecEnv
+
+    env = SpriteMazeVecEnv(num_envs, maze_size=maze_size, max_episode_steps=10**6, layout_seed=seed)
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    with_rgb = idm_input == "rgb160"
+    centre = np.array([env.cell_bounds(r, 0)[0] for r in range(maze_size)], dtype=np.float32) + env.cell_px / 2
+    parts: list[Transitions] = []
+    collected = 0
+    while collected < num:
+        state = env.get_state()
+        state["pos"] = rng.integers(0, maze_size, (num_envs, 2))
+        state["t"] = np.zeros(num_envs, dtype=np.int64)
+        env.set_state(state)
+        obs, *_ = env.step(np.zeros(num_envs, dtype=np.int64))  # draws the new positions
+        view = _idm_view(obs, env.rgb() if with_rgb else None)
+        for _ in range(walk):
+            actions = rng.integers(0, env.num_actions, num_envs)
+            obs, _, terminated, truncated, info = env.step(actions)
+            next_view = _idm_view(obs, env.rgb() if with_rgb else None)
+            keep = ~(terminated | truncated)
+            pos = info["position"][keep]
+            parts.append(Transitions(
+                frames=torch.from_numpy(obs[keep, -1:].copy()),
+                idm_prev=torch.from_numpy(view[keep].copy()),
+                idm_next=torch.from_numpy(next_view[keep].copy()),
+                actions=torch.from_numpy(actions[keep].astype(np.int64)),
+                position=torch.from_numpy(np.stack([centre[pos[:, 0]], centre[pos[:, 1]]], 1)),
+                room=torch.zeros(int(keep.sum()), dtype=torch.int64),
+            ))
+            collected += int(keep.sum())
+            view = next_view
+    env.close()
+    return Transitions.cat(parts)[torch.arange(num)]
+
+
+def collect_atari(game: str, seed: int, num: int, idm_input: str, num_envs: int = 8) -> Transitions:
+    """Random-policy transitions of an ALE game, the agent's position read from RAM (atari_ram.py)."""
+    from .atari_ram import RamAtariVecEnv
+
+    env = RamAtariVecEnv(game, num_envs, with_rgb=idm_input == "rgb160")
+    rng = np.random.default_rng(seed)
+    obs = env.reset(seed=seed)
+    view = _idm_view(obs, env.rgb() if env.with_rgb else None)
+    parts: list[Transitions] = []
+    collected = 0
+    while collected < num:
+        actions = rng.integers(0, env.num_actions, num_envs)
+        obs, _, terminated, truncated, info = env.step(actions)
+        next_view = _idm_view(obs, env.rgb() if env.with_rgb else None)
+        keep = ~(terminated | truncated)
+        parts.append(Transitions(
+            frames=torch.from_numpy(obs[keep, -1:].copy()),
+            idm_prev=torch.from_numpy(view[keep].copy()),
+            idm_next=torch.from_numpy(next_view[keep].copy()),
+            actions=torch.from_numpy(actions[keep].astype(np.int64)),
+            position=torch.from_numpy(np.asarray(info["position"], dtype=np.float32)[keep]),
+            room=torch.from_numpy(np.asarray(info["room"], dtype=np.int64)[keep]),
+        ))
+        collected += int(keep.sum())
+        view = next_view
+    env.close()
+    return Transitions.cat(parts)[torch.arange(num)]
+
+
+@dataclass
+class Split:
+    train: Transitions  # familiar, the IDM and the predictors learn from these
+    familiar: Transitions  # familiar, held out
+    novel: Transitions  # novel, held out
+    split_x: float
+    #: per novel state: True where its (room, code cell) never holds a familiar training state
+    never_seen: torch.Tensor
+
+
+def split_by_position(data: Transitions, split_x: float | None, held_out: int, seed: int) -> Split:
+    """Familiar = agent centre x < split_x (default: the median x, so both sides are populated)."""
+    x = data.position[:, 1]
+    if split_x is None:
+        split_x = float(x.median())
+    familiar = torch.nonzero(x < split_x).flatten()
+    novel = torch.nonzero(x >= split_x).flatten()
+    gen = torch.Generator().manual_seed(seed)
+    familiar = familiar[torch.randperm(familiar.numel(), generator=gen)]
+    novel = novel[torch.randperm(novel.numel(), generator=gen)]
+    held_out = min(held_out, familiar.numel() // 3, novel.numel())
+    if held_out < 10:
+        raise ValueError(f"split at x={split_x:.1f} leaves too few familiar ({familiar.numel()}) or novel "
+                         f"({novel.numel()}) states")
+    train, fam = data[familiar[held_out:]], data[familiar[:held_out]]
+    nov = data[novel[:held_out]]
+    seen = set(zip(train.room.tolist(), code_cell(train.position).tolist()))
+    never = torch.tensor([(r, c) not in seen for r, c in zip(nov.room.tolist(), code_cell(nov.position).tolist())])
+    return Split(train=train, familiar=fam, novel=nov, split_x=split_x, never_seen=never)
+
+
+# ------------------------------------------------------------------------------------ statistics
+def roc_auc(positive: np.ndarray, negative: np.ndarray) -> float:
+    """P(a random positive scores above a random negative), ties counted half: the Mann-Whitney U
+    statistic of the positives divided by n_pos * n_neg (scipy computes U with midranks)."""
+    from scipy.stats import mannwhitneyu
+
+    positive, negative = np.asarray(positive, np.float64), np.asarray(negative, np.float64)
+    if positive.size == 0 or negative.size == 0:
+        return float("nan")
+    return float(mannwhitneyu(positive, negative).statistic / (positive.size * negative.size))
+
+
+def mean_ci(values: list[float], level: float = 0.95) -> tuple[float, float]:
+    """Mean over seeds and the half-width of its Student-t confidence interval (nan for one seed)."""
+    from scipy.stats import t
+
+    v = np.asarray([x for x in values if not math.isnan(x)], dtype=np.float64)
+    if v.size == 0:
+        return float("nan"), float("nan")
+    if v.size == 1:
+        return float(v[0]), float("nan")
+    return float(v.mean()), float(t.ppf(0.5 + level / 2, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
+
+
+# ------------------------------------------------------------------------------------- variants
+@dataclass(frozen=True)
+class Variant:
+    name: str  # row label
+    bonus: str  # registry name of the bonus whose nets and fusion are used
+    code_n: int = 1
+    oracle: bool = False
+
+
+VARIANTS = (
+    Variant("rnd", "rnd"),
+    Variant("feature-rnd", "feature-rnd"),
+    Variant("soft-rnd", "soft-rnd"),
+    Variant("part-rnd n=1", "part-rnd", 1),
+    Variant("part-rnd n=3", "part-rnd", 3),
+    Variant("part-rnd n=5", "part-rnd", 5),
+    Variant("part-rnd n=20", "part-rnd", 20),
+    Variant("oracle", "part-rnd", 1, oracle=True),
+)
+
+
+@dataclass
+class Settings:
+    """One experiment's sizes. ``quick`` is the <5 minute setting, ``full`` the documented one."""
+
+    transitions: int
+    held_out: int
+    idm_steps: int
+    idm_batch: int
+    predictor_steps: int
+    predictor_batch: int
+    evals: int  # held-out evaluations along the predictor's training (the flattening curve)
+    seeds: tuple[int, ...]
+
+
+QUICK = Settings(transitions=6_000, held_out=600, idm_steps=300, idm_batch=64, predictor_steps=400,
+                 predictor_batch=64, evals=4, seeds=(1, 2))
+FULL = Settings(transitions=16_000, held_out=1_500, idm_steps=600, idm_batch=64, predictor_steps=2_000,
+                predictor_batch=64, evals=10, seeds=(1, 2, 3))
+
+
+def _score(bonus: Any, frames: torch.Tensor, codes: torch.Tensor | None, chunk: int = 1024) -> np.ndarray:
+    out = []
+    with torch.no_grad():
+        for i in range(0, frames.shape[0], chunk):
+            code = None if codes is None else codes[i:i + chunk]
+            out.append(bonus.errors(*bonus.net_input(frames[i:i + chunk], code)))
+    return torch.cat(out).numpy()
+
+
+def train_idm(data: Transitions, num_actions: int, idm_input: str, steps: int, batch: int, lr: float,
+              seed: int) -> tuple[AttentionIDM, list[dict[str, float]]]:
+    """The IDM of Eq. 8-12 on familiar transitions, Adam at the trainer's IDM learning rate."""
+    torch.manual_seed(seed)
+    idm = AttentionIDM(num_actions, idm_input)
+    opt = torch.optim.Adam(idm.parameters(), lr=lr)
+    gen = torch.Generator().manual_seed(seed)
+    curve = []
+    for step in range(1, steps + 1):
+        idx = torch.randint(len(data), (batch,), generator=gen)
+        loss, acc = idm.loss(data.idm_prev[idx], data.idm_next[idx], data.actions[idx])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if step % max(1, steps // 10) == 0:
+            curve.append({"step": step, "loss": loss.item(), "acc": acc.item()})
+    idm.eval()
+    return idm, curve
+
+
+@torch.no_grad()
+def attention_hits(idm: AttentionIDM, data: Transitions) -> float:
+    """Share of states whose attention argmax is within one cell of the agent's true cell."""
+    m = torch.cat([idm.attention_map(part) for part in data.idm_next.split(1024)]).flatten(1)
+    arg = m.argmax(1)
+    true = code_cell(data.position)
+    return float((((arg // GRID - true // GRID).abs() <= 1) & ((arg % GRID - true % GRID).abs() <= 1)).float().mean())
+
+
+def run_variant(variant: Variant, split: Split, idm: AttentionIDM, num_actions: int, cfg: TrainConfig,
+                settings: Settings, seed: int) -> dict[str, Any]:
+    """Fresh target/predictor for one variant; statistics and training on familiar states only."""
+    torch.manual_seed(seed)
+    vcfg = dataclasses.replace(cfg, bonus=variant.bonus, code_n=variant.code_n)
+    bonus = make_bonus(vcfg, num_actions, torch.device("cpu"))
+    if hasattr(bonus, "idm"):
+        bonus.idm.load_state_dict(idm.state_dict())
+        bonus.idm.eval()
+
+    def codes(d: Transitions) -> torch.Tensor | None:
+        if variant.oracle:
+            return oracle_code(d.position)
+        return bonus.compute_codes(d.idm_next) if hasattr(bonus, "idm") else None
+
+    train_codes, fam_codes, nov_codes = codes(split.train), codes(split.familiar), codes(split.novel)
+    bonus.obs_norm.update(split.train.frames)  # the input statistics see familiar states only
+    if train_codes is not None:
+        bonus.code_norm.update(train_codes)
+
+    gen = torch.Generator().manual_seed(seed + 1)
+    eval_every = max(1, settings.predictor_steps // settings.evals)
+    curve: list[dict[str, float]] = []
+    losses: list[float] = []
+    started = time.perf_counter()
+    for step in range(1, settings.predictor_steps + 1):
+        idx = torch.randint(len(split.train), (settings.predictor_batch,), generator=gen)
+        loss = bonus.errors(*bonus.net_input(split.train.frames[idx],
+                                             None if train_codes is None else train_codes[idx])).mean()
+        bonus.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        bonus.optimizer.step()
+        losses.append(loss.item())
+        if step % eval_every == 0 or step == settings.predictor_steps:
+            fam, nov = _score(bonus, split.familiar.frames, fam_codes), _score(bonus, split.novel.frames, nov_codes)
+            curve.append({"step": step, "loss": float(np.mean(losses[-eval_every:])), "auc": roc_auc(nov, fam)})
+    never = split.never_seen.numpy()
+    return {
+        "variant": variant.name, "seed": seed,
+        "auc": roc_auc(nov, fam), "ratio": float(nov.mean() / max(fam.mean(), 1e-12)),
+        "auc_never_seen": roc_auc(nov[never], fam), "auc_shared": roc_auc(nov[~never], fam),
+        "bonus_familiar": float(fam.mean()), "bonus_novel": float(nov.mean()),
+        "curve": curve, "train_seconds": time.perf_counter() - started,
+    }
+
+
+# ---------------------------------------------------------------------------------------- runner
+def run_novelty(source: str, game: str, settings: Settings, out: Path, idm_input: str = "gray84",
+                split_x: float | None = None, variants: tuple[Variant, ...] = VARIANTS,
+                bonus_lr: float | None = None, progress: bool = True,
+                log: Callable[[str], None] = print) -> dict[str, Any]:
+    """The whole experiment over ``settings.seeds``; writes novelty.json, novelty.md and novelty.png."""
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = resolve(TrainConfig(game=game if source == "atari" else "SpriteMaze", idm_input=idm_input,
+                              progress=False, device="cpu"))
+    if bonus_lr is not None:
+        cfg = dataclasses.replace(cfg, bonus_lr=bonus_lr)
+    if source == "maze" and split_x is None:
+        split_x = 42.0  # the frame's middle: between maze columns 4 and 5 of the 10x10 maze
+    rows: list[dict[str, Any]] = []
+    seeds_info: list[dict[str, Any]] = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(settings.seeds) * len(variants), desc=f"novelty {source}", unit="run",
+                   dynamic_ncols=True)
+    started = time.perf_counter()
+    for seed in settings.seeds:
+        t0 = time.perf_counter()
+        if source == "maze":
+            data, num_actions = collect_maze(seed, settings.transitions, idm_input), 5
+        else:
+            data, num_actions = collect_atari(game, seed, settings.transitions, idm_input), _atari_num_actions(game)
+        split = split_by_position(data, split_x, settings.held_out, seed)
+        idm, idm_curve = train_idm(split.train, num_actions, idm_input, settings.idm_steps, settings.idm_batch,
+                                   cfg.idm_lr, seed)
+        with torch.no_grad():
+            held_loss, held_acc = idm.loss(split.familiar.idm_prev, split.familiar.idm_next, split.familiar.actions)
+        seeds_info.append({
+            "seed": seed, "split_x": split.split_x, "train": len(split.train), "familiar": len(split.familiar),
+            "novel": len(split.novel), "novel_never_seen": int(split.never_seen.sum()),
+            "idm_heldout_acc": held_acc.item(), "idm_heldout_loss": held_loss.item(),
+            "attention_hit_familiar": attention_hits(idm, split.familiar),
+            "attention_hit_novel": attention_hits(idm, split.novel),
+            "idm_curve": idm_curve, "data_and_idm_seconds": time.perf_counter() - t0,
+        })
+        log(f"seed {seed}: {len(split.train)} familiar training states, IDM held-out accuracy "
+            f"{held_acc.item():.2f}, attention on the agent (within one cell) familiar "
+            f"{seeds_info[-1]['attention_hit_familiar']:.2f} / novel {seeds_info[-1]['attention_hit_novel']:.2f}")
+        for variant in variants:
+            rows.append(run_variant(variant, split, idm, num_actions, cfg, settings, seed))
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(last=f"{variant.name} auc={rows[-1]['auc']:.2f}")
+    if bar is not None:
+        bar.close()
+    result = {
+        "source": source, "game": game if source == "atari" else "SpriteMaze (10x10)", "idm_input": idm_input,
+        "settings": dataclasses.asdict(settings), "bonus_lr": cfg.bonus_lr, "idm_lr": cfg.idm_lr,
+        "seconds": time.perf_counter() - started, "seeds": seeds_info, "runs": rows,
+        "table": summarise(rows, variants),
+    }
+    (out / "novelty.json").write_text(json.dumps(result, indent=2) + "\n")
+    (out / "novelty.md").write_text(markdown_table(result) + "\n")
+    plot_novelty(result, out / "novelty.png")
+    return result
+
+
+def _atari_num_actions(game: str) -> int:
+    from .atari_ram import RamAtariVecEnv
+
+    env = RamAtariVecEnv(game, 1)
+    try:
+        return int(env.num_actions)
+    finally:
+        env.close()
+
+
+def summarise(rows: list[dict[str, Any]], variants: tuple[Variant, ...]) -> list[dict[str, Any]]:
+    table = []
+    for variant in variants:
+        mine = [r for r in rows if r["variant"] == variant.name]
+        entry: dict[str, Any] = {"variant": variant.name, "seeds": len(mine)}
+        for key in ("auc", "auc_never_seen", "auc_shared", "ratio"):
+            mean, half = mean_ci([r[key] for r in mine])
+            entry[key], entry[key + "_ci"] = mean, half
+        table.append(entry)
+    return table
+
+
+def _fmt(mean: float, half: float) -> str:
+    if math.isnan(mean):
+        return "n/a"
+    return f"{mean:.3f}" if math.isnan(half) else f"{mean:.3f} ± {half:.3f}"
+
+
+def markdown_table(result: dict[str, Any]) -> str:
+    s = result["settings"]
+    lines = [
+        f"Novelty of the agent's position, {result['game']}, IDM input {result['idm_input']}; "
+        f"{len(s['seeds'])} seeds {tuple(s['seeds'])}, mean ± 95% t-interval over seeds. "
+        f"Predictors: {s['predictor_steps']} steps x {s['predictor_batch']} (lr {result['bonus_lr']:g}); "
+        f"IDM: {s['idm_steps']} steps x {s['idm_batch']} (lr {result['idm_lr']:g}).",
+        "",
+        "| variant | AUC (all novel) | AUC (never-seen cell) | AUC (shared cell) | bonus novel / familiar |",
+        "|---|---|---|---|---|",
+    ]
+    for e in result["table"]:
+        lines.append(f"| {e['variant']} | {_fmt(e['auc'], e['auc_ci'])} | "
+                     f"{_fmt(e['auc_never_seen'], e['auc_never_seen_ci'])} | "
+                     f"{_fmt(e['auc_shared'], e['auc_shared_ci'])} | {_fmt(e['ratio'], e['ratio_ci'])} |")
+    info = result["seeds"]
+    lines += ["", "Per seed: " + "; ".join(
+        f"seed {i['seed']}: {i['train']} train / {i['familiar']} familiar / {i['novel']} novel "
+        f"({i['novel_never_seen']} in never-seen cells), IDM acc {i['idm_heldout_acc']:.2f}, "
+        f"attention on agent {i['attention_hit_familiar']:.2f}/{i['attention_hit_novel']:.2f}" for i in info),
+        f"Runtime {result['seconds']:.0f} s."]
+    return "\n".join(lines)
+
+
+def plot_novelty(result: dict[str, Any], path: Path) -> None:
+    """Left: AUC per variant with its interval (never-seen and shared cells as markers); right: the
+    held-out AUC along predictor training, mean over seeds (has it flattened?)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    table = result["table"]
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.2))
+    names = [e["variant"] for e in table]
+    xs = np.arange(len(names))
+    ax.bar(xs, [e["auc"] for e in table], yerr=[0 if math.isnan(e["auc_ci"]) else e["auc_ci"] for e in table],
+           color="#8cb4d9", capsize=3, label="all novel")
+    ax.plot(xs, [e["auc_never_seen"] for e in table], "v", color="#c0392b", label="never-seen cell")
+    ax.plot(xs, [e["auc_shared"] for e in table], "^", color="#27ae60", label="shared cell")
+    ax.axhline(0.5, color="gray", lw=0.8, ls="--")
+    ax.set_xticks(xs, names, rotation=30, ha="right")
+    ax.set_ylim(0.3, 1.0)
+    ax.set_ylabel("ROC-AUC, novel vs familiar")
+    ax.set_title(f"{result['game']}: is the bonus higher where the agent is new?")
+    ax.legend(fontsize=8, loc="upper left")
+    for name in names:
+        curves = [r["curve"] for r in result["runs"] if r["variant"] == name]
+        steps = [c["step"] for c in curves[0]]
+        auc = np.nanmean([[c["auc"] for c in curve] for curve in curves], axis=0)
+        ax2.plot(steps, auc, marker=".", label=name)
+    ax2.axhline(0.5, color="gray", lw=0.8, ls="--")
+    ax2.set_xlabel("predictor steps")
+    ax2.set_ylabel("held-out AUC (mean over seeds)")
+    ax2.set_title("during predictor training")
+    ax2.legend(fontsize=7, ncol=2, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

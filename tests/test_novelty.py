@@ -1,0 +1,105 @@
+"""The novelty experiment: its statistics by hand, the code cells, the split, the maze data, a tiny run."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from partaware.cli import main
+from partaware.novelty import (VARIANTS, Settings, Transitions, code_cell, collect_maze, mean_ci, oracle_code,
+                               roc_auc, run_novelty, split_by_position)
+
+
+def test_roc_auc_matches_a_hand_computed_case():
+    # pairs (novel > familiar): 0.9 beats all 3; 0.4 beats 0.1, ties 0.4 (half), loses to 0.8; 0.7 beats 2
+    assert roc_auc(np.array([0.9, 0.4, 0.7]), np.array([0.1, 0.4, 0.8])) == pytest.approx(6.5 / 9)
+    assert roc_auc(np.array([2.0, 3.0]), np.array([0.0, 1.0])) == 1.0
+    assert roc_auc(np.array([0.0]), np.array([1.0, 2.0])) == 0.0
+    assert math.isnan(roc_auc(np.array([]), np.array([1.0])))
+
+
+def test_mean_ci_is_the_student_t_interval():
+    mean, half = mean_ci([1.0, 2.0, 3.0])
+    assert mean == 2.0 and half == pytest.approx(4.302653 * 1.0 / math.sqrt(3), rel=1e-5)  # t(0.975, df=2)
+    assert math.isnan(mean_ci([0.7])[1]) and mean_ci([0.7])[0] == 0.7
+    assert mean_ci([float("nan"), 1.0, 3.0])[0] == 2.0  # a seed without novel states of a kind is skipped
+
+
+def test_code_cells_and_oracle_code():
+    pos = torch.tensor([[0.0, 0.0], [83.9, 83.9], [12.0, 0.0], [0.0, 11.9], [84.0, 30.0]])
+    assert code_cell(pos).tolist() == [0, 48, 7, 0, 44]
+    z = oracle_code(pos)
+    assert z.shape == (5, 1, 7, 7) and (z.flatten(1).sum(1) == 1).all()
+    assert z[2, 0, 1, 0] == 1
+
+
+def _fake(positions, rooms=None):
+    n = len(positions)
+    frames = torch.zeros(n, 1, 84, 84, dtype=torch.uint8)
+    return Transitions(frames=frames, idm_prev=frames, idm_next=frames, actions=torch.zeros(n, dtype=torch.long),
+                       position=torch.tensor(positions, dtype=torch.float32),
+                       room=torch.tensor(rooms or [0] * n, dtype=torch.long))
+
+
+def test_split_by_position_and_never_seen_cells():
+    # familiar x in [0, 30) (code columns 0-2), novel: x=40 shares column 3 with familiar x=37? no: 37 is novel
+    familiar = [[6.0, float(x)] for x in range(0, 30)] * 2
+    novel = [[6.0, 40.0]] * 15 + [[6.0, 80.0]] * 15
+    split = split_by_position(_fake(familiar + novel), split_x=30.0, held_out=15, seed=0)
+    assert (split.train.position[:, 1] < 30).all() and (split.familiar.position[:, 1] < 30).all()
+    assert (split.novel.position[:, 1] >= 30).all() and len(split.novel) == 15
+    assert split.never_seen.all()  # code columns 3 and 6 hold no familiar state
+    # a novel state in the code cell of familiar ones (x 30-35 is column 2, like x 24-29) is "shared"
+    split = split_by_position(_fake(familiar + [[6.0, 32.0]] * 30), split_x=30.0, held_out=15, seed=0)
+    assert not split.never_seen.any()
+    with pytest.raises(ValueError, match="too few"):
+        split_by_position(_fake(familiar), split_x=30.0, held_out=15, seed=0)
+
+
+def test_maze_transitions_cover_the_maze_and_positions_match_the_sprite():
+    data = collect_maze(seed=3, num=400, idm_input="gray84", num_envs=8)
+    assert len(data) == 400 and data.frames.shape == (400, 1, 84, 84) and data.frames.dtype == torch.uint8
+    assert data.idm_prev.shape == data.idm_next.shape == (400, 1, 84, 84)
+    torch.testing.assert_close(data.idm_next, data.frames)  # gray84 IDM view of s_{t+1} is its newest frame
+    assert int(data.actions.min()) >= 0 and int(data.actions.max()) < 5
+    # the agent sprite is the only 255-valued object: its centre is the recorded position
+    for i in range(0, 400, 37):
+        ys, xs = torch.nonzero(data.frames[i, 0] == 255, as_tuple=True)
+        assert abs(ys.float().mean() - data.position[i, 0]) <= 1.0
+        assert abs(xs.float().mean() - data.position[i, 1]) <= 1.0
+    # agents are spread over the maze (placed uniformly): both halves are well populated
+    left = (data.position[:, 1] < 42).float().mean()
+    assert 0.3 < left < 0.7
+
+
+def test_tiny_experiment_end_to_end(tmp_path):
+    settings = Settings(transitions=1200, held_out=150, idm_steps=5, idm_batch=16, predictor_steps=40,
+                        predictor_batch=32, evals=2, seeds=(1,))
+    variants = (VARIANTS[0], VARIANTS[3], VARIANTS[-1])  # rnd, part-rnd n=1, oracle
+    result = run_novelty("maze", "SpriteMaze", settings, tmp_path, variants=variants, progress=False,
+                         log=lambda _: None)
+    for name in ("novelty.json", "novelty.md", "novelty.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    saved = json.loads((tmp_path / "novelty.json").read_text())
+    assert [e["variant"] for e in saved["table"]] == ["rnd", "part-rnd n=1", "oracle"]
+    by_name = {e["variant"]: e for e in result["table"]}
+    assert all(0.0 <= e["auc"] <= 1.0 for e in result["table"])
+    assert len(result["runs"][0]["curve"]) == 2
+    # A real signal is measurable: the oracle code (the agent's true cell) separates novel positions
+    # well above chance even after 40 predictor steps, and above plain RND.
+    assert by_name["oracle"]["auc"] > 0.65 and by_name["oracle"]["auc"] > by_name["rnd"]["auc"]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["novelty", "--num-seeds", "0"], "--num-seeds"),
+    (["novelty", "--predictor-steps", "0"], "--predictor-steps"),
+    (["novelty", "--source", "atari", "--game", "Pong"], "Pong"),
+    (["novelty", "--source", "atari", "--game", "NoSuchGame"], "NoSuchGame"),
+])
+def test_novelty_bad_input_is_one_line(argv, message, capsys, tmp_path):
+    assert main(argv + ["--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("partaware: error:") and message in err and "\n" not in err
+    assert not (tmp_path / "out").exists()
