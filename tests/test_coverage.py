@@ -42,6 +42,12 @@ def test_trainer_logs_maze_coverage_and_resume_keeps_it(tiny_cfg):
     assert resumed.coverage.cells == tr.coverage.cells
 
 
+def test_an_env_that_says_it_has_no_rooms_logs_no_rooms():
+    cov = Coverage(cell_size=8.4, has_rooms=False)
+    cov.update({"position": np.array([[3.0, 4.0]]), "room": np.array([0])})
+    assert cov.metrics() == {"coverage/cells": 1}
+
+
 def test_bad_cell_size():
     with pytest.raises(ValueError, match="cell_size"):
         Coverage(0)

@@ -5,11 +5,12 @@ the agent's position, which ALE's C++ vector env cannot give: it hides the emula
 module has two parts.
 
 * A table (:data:`RAM_LAYOUTS`) of the RAM bytes that hold the agent's x, y and, for
-  MontezumaRevenge, the room, with the mapping of those bytes to the sprite's centre on the screen,
-  and :func:`position_from_ram` which applies it. Positions are ``(y, x)`` floats in the pixels of
+  MontezumaRevenge and Hero, the room, with the mapping of those bytes to the sprite's centre on
+  the screen, and :func:`position_from_ram` which applies it. Positions are ``(y, x)`` floats in the pixels of
   the 84x84 observation: continuous coordinates in which pixel row ``r`` covers ``[r, r + 1)``, so
   a sprite whose native (210x160) rows are ``r0..r1`` has its centre at
-  ``(r0 + r1 + 1) / 2 * 84 / 210`` (columns likewise with ``84 / 160``); values lie in ``[0, 84]``.
+  ``(r0 + r1 + 1) / 2 * 84 / 210`` (columns likewise with ``84 / 160``); values lie in ``[0, 84)``
+  (clipped, which only RAM glitches would need).
 * :class:`RamAtariVecEnv`, the project's vector-env protocol (``envs.VecEnv``) run as ``N`` plain
   ``ale_py.ALEInterface`` emulators in a Python loop, so that it can read RAM after every step.
 
@@ -21,37 +22,52 @@ mila-iqia/atari-representation-learning:
 
 * Seaquest: player x is byte 70, player y is byte 97.
 * MontezumaRevenge: room number is byte 3, player x is byte 42, player y is byte 43.
+* Hero: player x is byte 27, player y is byte 31, room (screen within the level) is byte 28.
 
 Each was then checked, and the screen mapping fitted, on ale-py 0.12.1 by locating the agent's
 sprite by its exact palette colour in ``ALEInterface.getScreenRGB()`` (frame skip 1, no sticky
-actions) and comparing it with the RAM (the calibration, in native 210x160 screen pixels):
+actions) and comparing it with the RAM (in native 210x160 screen pixels):
 
-* Seaquest (2,408 frames of a random agent, x 21..134, y 13..108, i.e. the whole reachable range):
-  the submarine (colour (187, 187, 53), 16x11 px) occupies columns ``x .. x+15`` and rows
-  ``y+33 .. y+43`` of the frame drawn on the *same* frame as the RAM is read. Centre: column
-  ``x + 8``, row ``y + 38.5``. Columns were exact on 2,392 of 2,408 frames (else 1 px off); the
-  only larger error is at the surface (y = 13), where the lower part of the submarine is hidden
-  and the visible part's centre is 2 px higher. Largest error: 2.5 px (native), i.e. at most
-  1.3 px of the 84x84 observation.
-* MontezumaRevenge (45,136 frames of room 1 from a Go-Explore-like random search that covered the
-  room: x 9..145, y 148..252): Panama Joe (colours (200, 72, 72) and (210, 182, 86), 8 px wide,
-  20 px tall when standing) has his feet on row ``327 - y`` and occupies columns ``x-1 .. x+6`` in
-  the frame drawn *one frame after* the RAM was read (the game writes the next frame's position
-  before the current frame's display is done; with the same-frame RAM the error reaches 9.5 px
-  when he jumps or falls). Centre: column ``x + 3``, row ``318 - y`` (the standing sprite's
-  centre; the crouched/jumping sprite is 14 px tall and its centre is 3 px lower). With the
-  one-frame lag the feet row was exact on every one of the 45,136 frames and the column within
-  0.5 px. The room byte is 1 at the start of every game: the first room of level 1 is room 1
-  (rooms are numbered 0..23, the top row of the pyramid being 0..2), as in the AtariARI notes
-  and the Go-Explore papers.
+* Seaquest (2,408 frames of a random agent, x 21..134, y 13..108, the whole reachable range): the
+  submarine (colour (187, 187, 53), 16x11 px) occupies columns ``x .. x+15`` and rows
+  ``y+33 .. y+43`` of the screen of the frame after which the RAM was read (no lag). Centre: column ``x + 8``, row
+  ``y + 38.5``. Columns were exact on 2,392 of the 2,408 frames (else 1 px off) and the top row on
+  2,335; the only larger error is at the surface (y = 13), where the lower part of the submarine
+  is hidden and the visible part's centre is 2 px higher. Largest error 2.5 px native.
+* MontezumaRevenge (45,136 frames of room 1 from a Go-Explore-like random search, which covered
+  the room: x 9..145, y 148..252): Panama Joe (colours (200, 72, 72) and (210, 182, 86), 8 px
+  wide, 20 px tall when standing) has his feet on row ``327 - y`` and occupies columns
+  ``x-1 .. x+6``, where x, y are read one frame *before* the frame drawn: the sprite is drawn where
+  the RAM said one frame earlier (with the same frame's RAM the error reaches 9.5 px when he jumps
+  or falls). Centre: column ``x + 3``, row ``318 - y`` (the standing sprite's; the crouching or
+  jumping sprite is 14 px tall and its centre is 3 px lower). With the one-frame lag the feet
+  row was exact on all 45,136 frames and the column within 0.5 px. Byte 3 reads 1 at the start
+  of every game: the start room, numbered 1 in the usual 0..23 numbering of the pyramid. The
+  search never left room 1, so a change of the room byte was not observed here.
+* Hero (49,168 frames of screens 0 and 1 of level 1, same search, x 15..137, y 7..128): the
+  hero's blue torso (colour (84, 138, 210), 6x6 px; the whole sprite, propeller to boots, spans
+  rows from 8 above to 15 below the torso's top row) occupies columns ``x+1 .. x+6`` and rows
+  ``143-y .. 148-y`` of the same frame's screen (no lag): exactly on 47,571 frames (97%), within
+  1 px on 48,323 (98%); all the rest (up to 5 px) have y 120..129, the hero at the top edge of the
+  playfield, partly hidden, as he enters a screen from above. The reference point is the torso's centre: column
+  ``x + 4``, row ``146 - y``. The room byte read 0 on the first screen and 1 on the second; it
+  counts screens within a level, so rooms of different levels (byte 117) share numbers.
 
-:class:`RamAtariVecEnv` reads the RAM with each game's lag, so the positions it reports are those
-of the sprite in the newest frame of the observation (of the max-pooled pair: the later frame).
+The same check through :class:`RamAtariVecEnv` (frame skip 4, random actions, 4 envs x 1,500
+steps, positions against the sprite found in the newest frame): largest error 1.0 px (y) and
+0.0 px (x) of the 84x84 observation for Seaquest, 1.2 and 0.26 for MontezumaRevenge, 1.0 and
+0.53 for Hero. :class:`RamAtariVecEnv` reads the RAM with each game's lag, so the positions it
+reports are those of the sprite in the newest frame of the observation (the later frame of the
+max-pooled pair).
 
-Speed: 8 envs, frame skip 4, random actions, with the 84x84 stack only: about 285 agent steps/s
-per env, i.e. about 2,300 env steps/s for the batch (Seaquest, on a shared 2-core CPU machine;
-with ``with_rgb=True`` about 2,100); about 10% faster for MontezumaRevenge. ALE's own C++ vector
-env is several times faster: use this env where the positions are needed.
+Speed (8 envs, frame skip 4, random actions, Seaquest, on the shared 2-core machine this was
+written on, load average about 2.5): about 290 batch steps/s, i.e. about 2,300 env steps/s, with
+or without ``with_rgb`` as long as ``rgb()`` is not called (its 160x160 frames are made on
+demand); about 1,700 env steps/s when ``rgb()`` is read every step. MontezumaRevenge is within 5%
+of that, Hero about 25% slower; under heavier load all of these halve. About 70% of the time is
+the emulator's ``act``: on one core this is as fast as ALE's C++ vector env
+with one thread (measured side by side under load: 1,370 vs 1,160 env steps/s gray, 1,020 vs 780
+with RGB); unlike it, this env does not use more than one core.
 """
 
 from __future__ import annotations
@@ -69,6 +85,8 @@ OBS_SIZE = 84
 SCREEN_HEIGHT, SCREEN_WIDTH = 210, 160
 #: The side, in 84x84 observation pixels, of a coverage cell: the screen is a 10x10 grid.
 POSITION_CELL_PX = OBS_SIZE / 10
+#: Positions are clipped to [0, _POS_MAX] so that floor(position / POSITION_CELL_PX) is 0..9.
+_POS_MAX = float(np.nextafter(np.float32(OBS_SIZE), np.float32(0)))
 
 
 @dataclass(frozen=True)
@@ -96,13 +114,19 @@ class RamLayout:
     source: str
 
 
+# Addresses: AtariARI (Anand et al. 2019, mila-iqia/atari-representation-learning,
+# atariari/benchmark/ram_annotations.py). Offsets, scales and lags: fitted on ale-py 0.12.1 against
+# the sprite's pixels in getScreenRGB(); the numbers are in the module docstring.
 RAM_LAYOUTS: dict[str, RamLayout] = {
+    # AtariARI seaquest: player_x 70, player_y 97. Sprite cols x..x+15, rows y+33..y+43, no lag.
     "seaquest": RamLayout(
         rom="seaquest", x_addr=70, y_addr=97, room_addr=None,
         x_scale=1.0, x_offset=8.0, y_scale=1.0, y_offset=38.5, lag_frames=0,
         sprite_colours=((187, 187, 53),), play_rows=(40, 160),
         source="AtariARI ram_annotations.py (Anand et al. 2019): seaquest player_x=70, player_y=97",
     ),
+    # AtariARI hero: player_x 27, player_y 31, room_number 28. Torso cols x+1..x+6, rows
+    # 143-y..148-y, no lag.
     "hero": RamLayout(
         rom="hero", x_addr=27, y_addr=31, room_addr=28,
         x_scale=1.0, x_offset=4.0, y_scale=-1.0, y_offset=146.0, lag_frames=0,
@@ -110,6 +134,8 @@ RAM_LAYOUTS: dict[str, RamLayout] = {
         source="AtariARI ram_annotations.py (Anand et al. 2019): hero player_x=27, player_y=31, "
                "room_number=28 (level_number=117 is not part of the room)",
     ),
+    # AtariARI montezumarevenge: room_number 3, player_x 42, player_y 43. Sprite cols x-1..x+6,
+    # feet on row 327-y, drawn one frame after the RAM.
     "montezuma_revenge": RamLayout(
         rom="montezuma_revenge", x_addr=42, y_addr=43, room_addr=3,
         x_scale=1.0, x_offset=3.0, y_scale=-1.0, y_offset=318.0, lag_frames=1,
@@ -153,8 +179,8 @@ def _positions(layout: RamLayout, rams: np.ndarray, out: np.ndarray, rooms: np.n
     rams = rams.astype(np.float64)
     row = layout.y_scale * rams[:, layout.y_addr] + layout.y_offset
     col = layout.x_scale * rams[:, layout.x_addr] + layout.x_offset
-    out[:, 0] = np.clip(row * (OBS_SIZE / SCREEN_HEIGHT), 0.0, OBS_SIZE)
-    out[:, 1] = np.clip(col * (OBS_SIZE / SCREEN_WIDTH), 0.0, OBS_SIZE)
+    out[:, 0] = np.clip(row * (OBS_SIZE / SCREEN_HEIGHT), 0.0, _POS_MAX)
+    out[:, 1] = np.clip(col * (OBS_SIZE / SCREEN_WIDTH), 0.0, _POS_MAX)
     rooms[:] = 0 if layout.room_addr is None else rams[:, layout.room_addr].astype(np.int64)
 
 
@@ -162,8 +188,8 @@ def position_from_ram(game: str | RamLayout, ram: np.ndarray) -> tuple[float, fl
     """One RAM (uint8 (128,)) -> ``(y, x, room)``: the sprite centre in 84x84 obs pixels, room.
 
     ``room`` is 0 for games without rooms. The position is where the sprite is drawn
-    ``layout.lag_frames`` frames after this RAM (0 for Seaquest, 1 for MontezumaRevenge); clipped
-    to ``[0, 84]``.
+    ``layout.lag_frames`` frames after this RAM (1 for MontezumaRevenge, else 0); clipped
+    to ``[0, 84)``.
     """
     layout = game if isinstance(game, RamLayout) else ram_layout(game)
     ram = np.asarray(ram, dtype=np.uint8).reshape(1, -1)
@@ -209,23 +235,30 @@ class RamAtariVecEnv:
     (a reset clears the older three to zero, as ALE's stack does), no no-op starts, no FIRE at
     reset, game over (not a lost life) ends an episode, ``max_episode_steps`` agent steps truncate
     it, raw rewards, and same-step autoreset. The action set is ALE's *minimal* action set, as
-    ``AtariVecEnv`` uses (``full_action_space=False``); for Seaquest and MontezumaRevenge that is
-    all 18 actions in ALE's order (NOOP, FIRE, UP, RIGHT, LEFT, DOWN, UPRIGHT, ...).
+    ``AtariVecEnv`` uses (``full_action_space=False``); for Seaquest, MontezumaRevenge and Hero
+    that is all 18 actions in ALE's order (NOOP, FIRE, UP, RIGHT, LEFT, DOWN, UPRIGHT, UPLEFT,
+    DOWNRIGHT, DOWNLEFT, then the same ten with FIRE); ``action_meanings`` lists them.
 
     ``step`` returns ``info`` with
 
     * ``"final_obs"`` uint8 (N, 4, 84, 84): the last observation of the episodes that ended
       (rows of envs that did not end hold their current observation);
     * ``"position"`` float32 (N, 2): the agent's ``(y, x)`` in 84x84 observation pixels in the
-      newest frame of the returned observation (of the new episode where one reset);
-    * ``"room"`` int64 (N,): the room (MontezumaRevenge), else 0;
+      newest frame of the returned observation (of the new episode where one reset), clipped to
+      ``[0, 84)``; bin it with ``position_cell_px`` (8.4: a 10x10 grid over the screen);
+    * ``"room"`` int64 (N,): the room (MontezumaRevenge; Hero: the screen within the level), else
+      0 (``has_rooms`` says which);
     * ``"final_position"`` float32 (N, 2), ``"final_room"`` int64 (N,): the same for the last
       frame before an autoreset (equal to ``position``/``room`` for rows that did not end);
     * ``"lives"`` int64 (N,): ALE's life counter after the step.
 
-    One difference from ALE's C++ env: when a game ends part-way through a frame skip, the final
-    frame here is the frame that ended it (not max-pooled), where ALE's C++ env keeps the previous
-    step's pooled frame.
+    Observations, rewards, episode ends and ``rgb()`` are bit for bit those of
+    ``AtariVecEnv(with_rgb=True)`` for the same seed and actions (tested, sticky actions on). One
+    known difference, in ``final_obs`` only: when an episode ends (game over or the step cap),
+    ALE's C++ env leaves its frame loop before it captures the last frame, so the newest frame of
+    its final observation is stale (the previous step's pooled frame, or that pooled with this
+    step's second-to-last frame). Here it is the true last frame, max-pooled with the one before
+    it when both belong to the step.
 
     ``reset(seed)`` seeds emulator ``i`` with ``seed + i`` and reloads its ROM (as ALE's C++ env
     does for a seeded reset), so equal seeds and actions give identical observations. Autoresets
@@ -247,18 +280,23 @@ class RamAtariVecEnv:
             raise ValueError(f"sticky_action_prob must be in [0, 1], got {sticky_action_prob!r}")
         self.sticky_action_prob = float(sticky_action_prob)
         self.provides_rgb = bool(with_rgb)
+        self.with_rgb = self.provides_rgb  # the constructor's name for it
         self.has_rooms = self.layout.room_addr is not None
         self.position_cell_px = POSITION_CELL_PX
 
         ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)  # as ALE's C++ vector env does
         self._rom_path = roms.get_rom_path(self.rom)
         self._ales = []
-        for i in range(self.num_envs):
+        for _ in range(self.num_envs):
             ale = ale_py.ALEInterface()
             ale.setFloat("repeat_action_probability", self.sticky_action_prob)
-            ale.setInt("random_seed", i)
-            ale.loadROM(self._rom_path)
             self._ales.append(ale)
+        # Loading a ROM takes about 0.2 s and reset(seed) loads every ROM again (that is how a seed
+        # reaches ALE), so only emulator 0 is loaded here, for the action set; a reset with seed 0
+        # keeps that untouched load.
+        self._ales[0].setInt("random_seed", 0)
+        self._ales[0].loadROM(self._rom_path)
+        self._fresh_seed: list[int | None] = [0] + [None] * (self.num_envs - 1)
         self._action_set = list(self._ales[0].getMinimalActionSet())
         self.num_actions = len(self._action_set)
         self.action_meanings = [a.name for a in self._action_set]
@@ -307,8 +345,10 @@ class RamAtariVecEnv:
         self._check_open()
         seed = _check_int("seed", seed, 0)
         for i, ale in enumerate(self._ales):
-            ale.setInt("random_seed", seed + i)
-            ale.loadROM(self._rom_path)  # applies the seed, as ALE's C++ env does on a seeded reset
+            if self._fresh_seed[i] != seed + i:
+                ale.setInt("random_seed", seed + i)
+                ale.loadROM(self._rom_path)  # applies the seed, as ALE's C++ env does on a seeded reset
+            self._fresh_seed[i] = None
             self._reset_one(i)
         _positions(self.layout, self._rams, self._position, self._room)
         self._seeded = True
@@ -414,7 +454,7 @@ class RamAtariVecEnv:
 
         lay = self.layout
         return dict(
-            backend="ram", game=self.rom, num_envs=self.num_envs,
+            backend="ram", game=self.rom, num_envs=self.num_envs, with_rgb=self.provides_rgb,
             repeat_action_probability=self.sticky_action_prob,
             sticky_variant="ALE per-frame repeat_action_probability",
             frameskip=self.frame_skip, maxpool=True, noop_max=0, use_fire_reset=False,

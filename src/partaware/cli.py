@@ -296,6 +296,12 @@ def _train(args: argparse.Namespace) -> int:
     from .envs import check_game
 
     check_game(cfg.game)
+    if cfg.env_backend == "ram" and cfg.game != "SpriteMaze":
+        from .atari_ram import positions_supported
+
+        if not positions_supported(cfg.game):
+            raise UsageError(f"--env-backend ram: no RAM address of the agent's position is known for "
+                             f"{cfg.game} (see partaware.atari_ram); use --env-backend vector")
     run_dir = Path(cfg.run_dir)
     if args.resume is None:
         _check_run_dir(run_dir, args.overwrite)

@@ -58,6 +58,9 @@ class TrainConfig:
     frame_skip: int = _f(4, "frames per agent step; the observation max-pools the last two")
     max_episode_steps: int = _f(4500, "episode cap in agent steps (4500 = 18,000 frames, as reference RND)")
     env_threads: int = _f(0, "ALE emulator threads (0 = one per core)")
+    env_backend: str = _f("vector", "ALE backend: vector (ale-py's C++ AtariVectorEnv, fastest) or ram (one "
+                          "ALE per env in Python, reads RAM so the run logs the agent's position coverage "
+                          "and rooms; Seaquest, MontezumaRevenge and Hero, see atari_ram.py)", choices=("vector", "ram"))
 
     # --- PPO ----------------------------------------------------------------------------------
     num_steps: int = _f(128, "rollout length per environment")

@@ -194,4 +194,9 @@ def make_env(cfg: TrainConfig, with_rgb: bool = False) -> VecEnv:
         from .maze import SpriteMazeVecEnv
 
         return SpriteMazeVecEnv(num_envs=cfg.num_envs, max_episode_steps=cfg.max_episode_steps)
+    if cfg.env_backend == "ram":
+        from .atari_ram import RamAtariVecEnv
+
+        return RamAtariVecEnv(cfg.game, cfg.num_envs, with_rgb=with_rgb, sticky_action_prob=cfg.sticky_action_prob,
+                              frame_skip=cfg.frame_skip, max_episode_steps=cfg.max_episode_steps)
     return AtariVecEnv(cfg, with_rgb=with_rgb)

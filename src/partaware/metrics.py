@@ -155,13 +155,16 @@ class Coverage:
     learner's steps count, not the random agent that initialises the observation statistics.
     """
 
-    def __init__(self, cell_size: float = 1.0):
+    def __init__(self, cell_size: float = 1.0, has_rooms: bool | None = None):
         if not cell_size > 0:
             raise ValueError(f"cell_size must be > 0, got {cell_size}")
         self.cell_size = float(cell_size)
         self.cells: set[tuple[int, int, int]] = set()
         self.rooms: set[int] = set()
-        self.has_rooms = False
+        # None: the game has rooms if its info reports them; an env that always reports a room (0 for
+        # games without) says so with its ``has_rooms`` attribute.
+        self._rooms_known = has_rooms is not None
+        self.has_rooms = bool(has_rooms)
 
     def update(self, info: dict[str, Any]) -> None:
         if "position" not in info:
@@ -171,7 +174,8 @@ class Coverage:
                 continue
             pos = np.floor(np.asarray(info[key], dtype=np.float64) / self.cell_size).astype(np.int64)
             if room_key in info:
-                self.has_rooms = True
+                if not self._rooms_known:
+                    self.has_rooms = True
                 room = np.asarray(info[room_key], dtype=np.int64).reshape(-1, 1)
             else:
                 room = np.zeros((pos.shape[0], 1), dtype=np.int64)
@@ -193,5 +197,6 @@ class Coverage:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.cell_size, self.has_rooms = float(state["cell_size"]), bool(state["has_rooms"])
+        self._rooms_known = True
         self.cells = {tuple(c) for c in state["cells"]}
         self.rooms = set(state["rooms"])

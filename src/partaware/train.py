@@ -132,7 +132,7 @@ class Trainer:
         self.bonus = make_bonus(cfg, self.num_actions, self.device)
         self.int_scaler = IntrinsicRewardScaler(cfg.int_gamma, cfg.num_envs, self.device)
         self.episodes = EpisodeTracker(cfg.num_envs)
-        self.coverage = Coverage(getattr(self.env, "position_cell_px", 1.0))
+        self.coverage = Coverage(getattr(self.env, "position_cell_px", 1.0), getattr(self.env, "has_rooms", None))
         self.rollout = Rollout.allocate(cfg.num_steps, cfg.num_envs, self.with_rgb, self.device)
         self.iteration = 0
         self.global_step = 0
