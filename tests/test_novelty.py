@@ -49,7 +49,7 @@ def test_split_by_position_and_never_seen_cells():
     novel = [[6.0, 40.0]] * 15 + [[6.0, 80.0]] * 15
     split = split_by_position(_fake(familiar + novel), split_x=30.0, held_out=15, seed=0)
     assert (split.train.position[:, 1] < 30).all() and (split.familiar.position[:, 1] < 30).all()
-    assert (split.novel.position[:, 1] >= 30).all() and len(split.novel) == 15
+    assert (split.novel.position[:, 1] > 30).all() and len(split.novel) == 15
     assert split.never_seen.all()  # code columns 3 and 6 hold no familiar state
     # a novel state in the code cell of familiar ones (x 30-35 is column 2, like x 24-29) is "shared"
     split = split_by_position(_fake(familiar + [[6.0, 32.0]] * 30), split_x=30.0, held_out=15, seed=0)

@@ -134,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     nov.add_argument("--transitions", type=int, default=None, help="transitions collected per seed")
     nov.add_argument("--idm-steps", type=int, default=None, help="IDM training steps (batch 64)")
     nov.add_argument("--predictor-steps", type=int, default=None, help="RND predictor steps per variant (batch 64)")
-    nov.add_argument("--split-x", type=float, default=None, help="familiar = agent centre x < this (84x84 "
+    nov.add_argument("--split-x", type=float, default=None, help="familiar = agent centre x <= this (84x84 "
                      "pixels; default 42 for the maze, the median x for ALE)")
     nov.add_argument("--bonus-lr", type=float, default=None, help="predictor learning rate (default: the "
                      "trainer's --bonus-lr)")

@@ -8,8 +8,8 @@ sensitive to where the agent is. This experiment measures that without any RL:
 1. collect transitions (s_t, a_t, s_{t+1}) and the agent's position in s_{t+1}, from SpriteMaze
    (agents placed uniformly over the maze, then random walks) or from an ALE game whose agent
    position is read from RAM (random policy);
-2. split the states by the agent's position: familiar = the agent's centre left of ``split_x``, novel =
-   the rest; the familiar states are split again into training and held-out;
+2. split the states by the agent's position: familiar = the agent's centre at or left of ``split_x``,
+   novel = the rest; the familiar states are split again into training and held-out;
 3. train one attention IDM (Eq. 8-12) on the familiar training transitions;
 4. for every bonus variant, a fresh RND target and predictor: input statistics and predictor training
    on familiar training states only, the predictor's loss and held-out AUC recorded along the way;
@@ -170,12 +170,13 @@ class Split:
 
 
 def split_by_position(data: Transitions, split_x: float | None, held_out: int, seed: int) -> Split:
-    """Familiar = agent centre x < split_x (default: the median x, so both sides are populated)."""
+    """Familiar = agent centre x <= split_x (default: the median x, so both sides are populated; ties
+    go to the familiar side, so a start position the agent keeps returning to is familiar)."""
     x = data.position[:, 1]
     if split_x is None:
         split_x = float(x.median())
-    familiar = torch.nonzero(x < split_x).flatten()
-    novel = torch.nonzero(x >= split_x).flatten()
+    familiar = torch.nonzero(x <= split_x).flatten()
+    novel = torch.nonzero(x > split_x).flatten()
     gen = torch.Generator().manual_seed(seed)
     familiar = familiar[torch.randperm(familiar.numel(), generator=gen)]
     novel = novel[torch.randperm(novel.numel(), generator=gen)]
@@ -251,8 +252,8 @@ class Settings:
 
 QUICK = Settings(transitions=6_000, held_out=600, idm_steps=300, idm_batch=64, predictor_steps=400,
                  predictor_batch=64, evals=4, seeds=(1, 2))
-FULL = Settings(transitions=16_000, held_out=1_500, idm_steps=600, idm_batch=64, predictor_steps=2_000,
-                predictor_batch=64, evals=10, seeds=(1, 2, 3))
+FULL = Settings(transitions=16_000, held_out=1_500, idm_steps=600, idm_batch=64, predictor_steps=1_000,
+                predictor_batch=64, evals=5, seeds=(1, 2, 3))
 
 
 def _score(bonus: Any, frames: torch.Tensor, codes: torch.Tensor | None, chunk: int = 1024) -> np.ndarray:
@@ -420,8 +421,17 @@ def summarise(rows: list[dict[str, Any]], variants: tuple[Variant, ...]) -> list
         for key in ("auc", "auc_never_seen", "auc_shared", "ratio"):
             mean, half = mean_ci([r[key] for r in mine])
             entry[key], entry[key + "_ci"] = mean, half
+        # Has training flattened? The AUC gained over the second half of the predictor's steps.
+        entry["auc_last_half_gain"] = float(np.mean([_late_gain(r["curve"]) for r in mine]))
         table.append(entry)
     return table
+
+
+def _late_gain(curve: list[dict[str, float]]) -> float:
+    """AUC at the end minus AUC at the evaluation nearest half-way through training."""
+    half = curve[-1]["step"] / 2
+    mid = min(curve, key=lambda c: abs(c["step"] - half))
+    return curve[-1]["auc"] - mid["auc"]
 
 
 def _fmt(mean: float, half: float) -> str:
@@ -438,13 +448,15 @@ def markdown_table(result: dict[str, Any]) -> str:
         f"Predictors: {s['predictor_steps']} steps x {s['predictor_batch']} (lr {result['bonus_lr']:g}); "
         f"IDM: {s['idm_steps']} steps x {s['idm_batch']} (lr {result['idm_lr']:g}).",
         "",
-        "| variant | AUC (all novel) | AUC (never-seen cell) | AUC (shared cell) | bonus novel / familiar |",
-        "|---|---|---|---|---|",
+        "| variant | AUC (all novel) | AUC (never-seen cell) | AUC (shared cell) | bonus novel / familiar "
+        "| AUC gain, 2nd half of training |",
+        "|---|---|---|---|---|---|",
     ]
     for e in result["table"]:
         lines.append(f"| {e['variant']} | {_fmt(e['auc'], e['auc_ci'])} | "
                      f"{_fmt(e['auc_never_seen'], e['auc_never_seen_ci'])} | "
-                     f"{_fmt(e['auc_shared'], e['auc_shared_ci'])} | {_fmt(e['ratio'], e['ratio_ci'])} |")
+                     f"{_fmt(e['auc_shared'], e['auc_shared_ci'])} | {_fmt(e['ratio'], e['ratio_ci'])} "
+                     f"| {e['auc_last_half_gain']:+.3f} |")
     info = result["seeds"]
     lines += ["", "Per seed: " + "; ".join(
         f"seed {i['seed']}: {i['train']} train / {i['familiar']} familiar / {i['novel']} novel "
