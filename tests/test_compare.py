@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -35,7 +34,8 @@ def _write_run(out: Path, bonus: str, seed: int, cells: list[int], episodes: lis
     d = out / f"{bonus}-s{seed}"
     d.mkdir(parents=True)
     (d / "config.json").write_text(json.dumps({"game": "SpriteMaze", "bonus": bonus, "seed": seed}))
-    rows = [{"global_step": step * (i + 1), "coverage/cells": c, "return_mean_100": ret100} for i, c in enumerate(cells)]
+    rows = [{"global_step": step * (i + 1), "coverage/cells": c, "return_mean_100": ret100}
+            for i, c in enumerate(cells)]
     (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     (d / "episodes.jsonl").write_text("".join(json.dumps({"global_step": s, "env": 0, "return": r, "length": 5}) + "\n"
                                               for s, r in episodes))
@@ -172,7 +172,7 @@ def test_unfinished_run_is_resumed(tmp_path):
     run_dir = out / "none-s1"
     code = cli_main(["train", "--game", "SpriteMaze", "--bonus", "none", "--seed", "1", "--num-envs", "4",
                      "--total-steps", "64", "--run-dir", str(run_dir), "--no-progress", "--torch-threads", "1",
-                     *TINY_TRAIN])
+                     "--reset-after-obs-init", *TINY_TRAIN])
     assert code == 0
     first = (run_dir / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(r)["global_step"] for r in first] == [64]

@@ -51,3 +51,15 @@ def test_an_env_that_says_it_has_no_rooms_logs_no_rooms():
 def test_bad_cell_size():
     with pytest.raises(ValueError, match="cell_size"):
         Coverage(0)
+
+
+def test_reset_after_obs_init_starts_the_learner_at_the_start(tiny_cfg):
+    # Without the reset the learner continues the random agent's episodes, wherever they got to.
+    cfg = tiny_cfg(game="SpriteMaze", bonus="rnd", reset_after_obs_init=True, obs_norm_init_iters=2)
+    tr = Trainer(cfg, env=SpriteMazeVecEnv(cfg.num_envs))
+    tr.init_observation_stats()
+    assert (tr.env.positions() == 0).all() and (tr.episodes.lengths == 0).all()
+    cfg = tiny_cfg(game="SpriteMaze", bonus="rnd", obs_norm_init_iters=2)
+    tr = Trainer(cfg, env=SpriteMazeVecEnv(cfg.num_envs))
+    tr.init_observation_stats()
+    assert (tr.env.positions() != 0).any()

@@ -114,6 +114,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--torch-threads", type=int, default=0, help="torch threads (0 = the trainer's default)")
     bench.add_argument("--no-channels-last", dest="channels_last", action="store_false", help="NCHW convolutions")
     bench.add_argument("--json", default=None, help="also write the report as JSON to this file")
+    from .compare import add_parser as add_compare_parser
+
+    add_compare_parser(sub)
+
     nov = sub.add_parser("novelty", help="measure whether each bonus sees where the agent is: novelty ROC-AUC "
                          "of familiar vs novel agent positions, no RL (see README)",
                          formatter_class=argparse.ArgumentDefaultsHelpFormatter,
@@ -141,6 +145,12 @@ def build_parser() -> argparse.ArgumentParser:
     nov.add_argument("--torch-threads", type=int, default=0, help="torch threads (0 = torch's default)")
     nov.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
     return parser
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from .compare import run
+
+    return run(args)
 
 
 def _novelty(args: argparse.Namespace) -> int:
@@ -346,7 +356,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = parser.parse_args(argv)
         commands = {"train": _train, "attention": _attention, "pretrain-idm": _pretrain_idm, "bench": _bench,
-                    "novelty": _novelty}
+                    "novelty": _novelty, "compare": _compare}
         if args.command in commands:
             return commands[args.command](args)
         raise UsageError(f"unknown command {args.command}")

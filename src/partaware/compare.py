@@ -34,11 +34,12 @@ from .config import BONUS_CHOICES, ConfigError, TrainConfig, load_json, resolve,
 DEFAULT_BONUSES = ("none", "rnd", "part-rnd")
 DEFAULT_SEEDS = (1, 2, 3)
 DEFAULT_NUM_ENVS = 16
-#: Calibrated so the default comparison (SpriteMaze, 3 bonuses x 3 seeds, 16 envs, --jobs 1) takes about
-#: 25 minutes on a 2-core CPU: 12 rollouts of 16 x 128 steps per run. Measured there: none ~360, rnd ~270,
-#: part-rnd ~120 agent steps/s with one torch thread, plus ~2 min per part-rnd run for the random-agent
-#: observation statistics (its IDM codes 102,400 RGB frames) and ~3 s start-up per run.
-DEFAULT_TOTAL_STEPS = 24_576
+#: Calibrated so the default comparison (SpriteMaze, 3 bonuses x 3 seeds, 16 envs, --jobs 1, one torch thread per
+#: run) takes 20-30 minutes on a 2-core CPU: 10 rollouts of 16 x 128 steps per run. Measured on such a machine:
+#: none ~360, rnd ~270, part-rnd ~120 agent steps/s when it is otherwise idle (~330, ~145, ~90 while it was busy
+#: with other work), plus ~2 min per part-rnd run for the random-agent observation statistics (its IDM codes
+#: 50 x 128 x 16 = 102,400 RGB frames) and a few seconds start-up per run: ~22 min idle, ~29 min busy.
+DEFAULT_TOTAL_STEPS = 20_480
 COMPARE_FILE = "compare.json"
 SUMMARY_JSON = "summary.json"
 SUMMARY_MD = "summary.md"
@@ -67,9 +68,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--seeds", nargs="+", type=int, metavar="S", default=None,
                    help=f"seeds (default: {' '.join(map(str, DEFAULT_SEEDS))}; with --plot-only: those found)")
     p.add_argument("--total-steps", type=int, default=None,
-                   help=f"agent steps per run, summed over envs (default: {DEFAULT_TOTAL_STEPS:,}, about 25 "
-                   "minutes for the default SpriteMaze comparison on 2 CPU cores; with --plot-only: the comparison's)")
-    p.add_argument("--num-envs", type=int, default=DEFAULT_NUM_ENVS, help=f"parallel environments per run (default: {DEFAULT_NUM_ENVS})")
+                   help=f"agent steps per run, summed over envs (default: {DEFAULT_TOTAL_STEPS:,}: 20-30 minutes for "
+                   "the default SpriteMaze comparison on 2 CPU cores; with --plot-only: the comparison's)")
+    p.add_argument("--num-envs", type=int, default=DEFAULT_NUM_ENVS,
+                   help=f"parallel environments per run (default: {DEFAULT_NUM_ENVS})")
     p.add_argument("--jobs", type=int, default=1, help="runs trained at the same time (default: 1)")
     p.add_argument("--out", default=None, help="comparison directory (default: runs/compare-<game>)")
     p.add_argument("--train-arg", action="append", default=[], metavar="ARG",
@@ -163,6 +165,11 @@ def _plan(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
     check_game(game)
     tokens, given = _train_args(args.train_arg)
+    if "reset_after_obs_init" not in given:
+        # Fair coverage: without this the learner of rnd/part-rnd would continue the random agent's
+        # episodes (spread over the maze) while `none`, which has no random phase, starts at the start.
+        given["reset_after_obs_init"] = True
+        tokens = [*tokens, "--reset-after-obs-init"]
     base = resolve(TrainConfig(game=game, num_envs=args.num_envs, total_steps=max(total, 1), **given))
     if total < base.batch_size:
         raise ConfigError(f"--total-steps {total} is less than one rollout (num_envs x num_steps = "

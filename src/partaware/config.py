@@ -86,6 +86,9 @@ class TrainConfig:
     update_proportion: float = _f(0.25, "share of each minibatch the RND predictor trains on")
     obs_norm_init_iters: int = _f(50, "random-agent rollouts (of num_steps per env) that initialise "
                                   "the observation normaliser before learning (reference: 50)")
+    reset_after_obs_init: bool = _f(False, "reset the envs after the random-agent phase, so the learner's "
+                                    "episodes start from the game's start like a run without that phase (for "
+                                    "comparisons of coverage with --bonus none; reference RND continues them)")
     obs_clip: float = _f(5.0, "normalised observations are clipped to [-obs_clip, obs_clip]")
 
     # --- part-aware bonus (Section IV) --------------------------------------------------------

@@ -214,6 +214,9 @@ class Trainer:
                                       None if rgb is None else rgb[:filled].flatten(0, 1))
                 filled = 0
         self.episodes.forget_finished()
+        if cfg.reset_after_obs_init:
+            self.episodes = EpisodeTracker(cfg.num_envs)
+            obs = self.env.reset(seed=cfg.seed)
         self.obs = self._to_device(obs)
         self.stats_initialised = True
 
