@@ -61,6 +61,27 @@ def _env_sps(trainer, steps: int) -> float:
     return steps * n / (time.perf_counter() - start)
 
 
+def _reset_peak_rss() -> bool:
+    """Restart the kernel's peak-RSS counter (VmHWM) of this process, so a phase's own peak can be read
+    (Linux >= 4.0); False where that is not possible."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return True
+    except OSError:
+        return False
+
+
+def _peak_rss_mib() -> float:
+    """Peak resident memory since the last reset (VmHWM), or since the start (ru_maxrss) off Linux."""
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def _rate(fn, samples: int, repeats: int, device: torch.device) -> float:
     fn()  # warm-up
     _sync(device)
@@ -86,10 +107,12 @@ def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str,
         out["env_sps"] = _env_sps(trainer, max(8, cfg.num_steps // 2))
 
         # Random-agent initialisation of the observation statistics, as the trainer runs it.
+        phase_peaks = _reset_peak_rss()
         start = time.perf_counter()
         trainer.init_observation_stats()
         _sync(dev)
         out["obs_init_sps"] = init_iters * cfg.batch_size / (time.perf_counter() - start) if init_iters else None
+        init_peak = _peak_rss_mib()
 
         # Rollout: environment + policy + bonus scoring.
         start = time.perf_counter()
@@ -129,16 +152,23 @@ def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str,
         out["parts_limit_sps"] = 1.0 / t_step
 
         # The real loop: one warm-up update (first-touch allocations), then ``iterations`` timed ones,
-        # each timed by the trainer itself from its rollout to its log row.
+        # each timed by the trainer itself from its rollout to its log row. The parts' own buffers (a
+        # whole epoch of minibatches) go first, so the peak below is the trainer's.
+        del epoch, mb, batch
         trainer.iteration, trainer.global_step = 0, 0
         if dev.type == "cuda":
             torch.cuda.reset_peak_memory_stats(dev)
+        phase_peaks = _reset_peak_rss() and phase_peaks
         trainer.train()
         _sync(dev)
         rows = [json.loads(line) for line in open(Path(cfg.run_dir) / "metrics.jsonl")][1:]
         out["full_loop_sps"] = len(rows) * cfg.batch_size / sum(cfg.batch_size / r["sps"] for r in rows)
         out["full_over_limit"] = out["full_loop_sps"] / out["parts_limit_sps"]
-        out["peak_host_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        # Peak host memory of a training run: the larger of its two phases (random-agent
+        # initialisation, then the loop), each measured from a reset of the kernel's counter. Without
+        # that counter, the whole benchmark's peak (an upper bound).
+        out["peak_host_mib"] = max(init_peak, _peak_rss_mib()) if phase_peaks else _peak_rss_mib()
+        out["peak_host_scope"] = "training phases" if phase_peaks else "whole benchmark process"
         if dev.type == "cuda":
             out["peak_gpu_mib"] = torch.cuda.max_memory_allocated(dev) / 2**20
         trainer.env.close()

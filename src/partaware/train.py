@@ -181,7 +181,7 @@ class Trainer:
     # -- 0. observation statistics from a random agent (Section V-E) ----------------------------
     def init_observation_stats(self) -> None:
         """Step a uniform random agent for ``obs_norm_init_iters`` rollouts' worth of steps and fold its
-        s_{t+1} into the bonus's input statistics, about 4,096 frames at a time (exact merges, so the
+        s_{t+1} into the bonus's input statistics, a block of frames at a time (exact merges, so the
         block size only bounds memory).
 
         As in reference RND the learner then continues the very episodes the random agent was playing:
@@ -195,7 +195,8 @@ class Trainer:
             self.stats_initialised = True
             return
         rng = np.random.default_rng(cfg.seed + 7919)
-        block = max(1, 4096 // cfg.num_envs)
+        # ~4,096 frames per merge, ~1,024 with RGB frames (79 MB of them instead of 315 MB).
+        block = max(1, (1024 if self.with_rgb else 4096) // cfg.num_envs)
         frames = torch.empty((block, cfg.num_envs, 1, 84, 84), dtype=torch.uint8, device=self.device)
         rgb = (torch.empty((block, cfg.num_envs, 3, 160, 160), dtype=torch.uint8, device=self.device)
                if self.with_rgb else None)

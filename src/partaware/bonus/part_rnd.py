@@ -33,8 +33,9 @@ from .attention import AttentionIDM, code_change_fraction, soft_code, top_n_code
 from .registry import register
 from .rnd import RNDBonus
 
-#: IDM inputs per no-grad forward pass when computing codes
-IDM_CHUNK = 1024
+#: IDM inputs per no-grad forward pass when computing codes: the float copy of 1,024 RGB frames and the
+#: first conv's output alone are ~0.5 GB, so RGB goes 256 at a time (same codes, a quarter of the peak)
+IDM_CHUNK = {"gray84": 1024, "rgb160": 256}
 #: IDM transitions per forward/backward of a training step (gradients are accumulated)
 IDM_TRAIN_CHUNK = 256
 #: frames kept aside (from the first rollout) to measure how much the code changes per update
@@ -101,8 +102,7 @@ class _IDMBonus(RNDBonus):
     # -- inputs --------------------------------------------------------------------------------
     @torch.no_grad()
     def compute_codes(self, idm_obs: torch.Tensor) -> torch.Tensor:
-        # 1,024 at a time: an RGB chunk as float plus the first conv's output is ~0.5 GB already.
-        out = [self.make_code(part) for part in idm_obs.split(IDM_CHUNK)]
+        out = [self.make_code(part) for part in idm_obs.split(IDM_CHUNK[self.cfg.idm_input])]
         return torch.cat(out) if out else torch.empty(0, *self.extra_shape, device=self.device)
 
     def inputs(self, rollout: Rollout, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
