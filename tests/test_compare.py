@@ -82,19 +82,10 @@ def test_summarise_first_goal_never_reached_mean_and_ci(tmp_path):
     assert (tmp_path / "f.png").stat().st_size > 10_000
 
 
-@pytest.mark.parametrize("scipy", [True, False], ids=["scipy", "built-in table"])
-def test_t_quantiles(monkeypatch, scipy):
-    if not scipy:
-        monkeypatch.setitem(sys.modules, "scipy.stats", None)  # import fails: the built-in table answers
-    elif not compare._have_scipy():
-        pytest.skip("scipy is not installed")
-    assert compare._have_scipy() is scipy
-    assert compare.t975(1) == pytest.approx(12.7062, abs=1e-4)
-    assert compare.t975(2) == pytest.approx(4.3027, abs=1e-4)
-    assert compare.t975(30) == pytest.approx(2.0423, abs=1e-4)
-    assert compare.t975(60) == pytest.approx(2.0003, abs=1e-4)
+def test_mean_ci_edge_cases():
     assert compare.mean_ci([3.0]) == {"n": 1, "mean": 3.0, "ci95": None}
     assert compare.mean_ci([]) == {"n": 0, "mean": None, "ci95": None}
+    assert compare.mean_ci([1.0, None, 3.0])["n"] == 2
 
 
 # -- input errors ---------------------------------------------------------------------------

@@ -8,8 +8,9 @@ import pytest
 import torch
 
 from partaware.cli import main
-from partaware.novelty import (VARIANTS, Settings, Transitions, code_cell, collect_maze, mean_ci, oracle_code,
-                               roc_auc, run_novelty, split_by_position)
+from partaware.novelty import (VARIANTS, Settings, Transitions, code_cell, collect_maze, oracle_code, run_novelty,
+                               split_by_position)
+from partaware.stats import mean_ci, roc_auc
 
 
 def test_roc_auc_matches_a_hand_computed_case():

@@ -154,7 +154,8 @@ def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str,
         # The real loop: one warm-up update (first-touch allocations), then ``iterations`` timed ones,
         # each timed by the trainer itself from its rollout to its log row. The parts' own buffers (a
         # whole epoch of minibatches) go first, so the peak below is the trainer's.
-        del epoch, mb, batch
+        epoch.clear()
+        mb = batch = None
         trainer.iteration, trainer.global_step = 0, 0
         if dev.type == "cuda":
             torch.cuda.reset_peak_memory_stats(dev)

@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
+from . import stats
 from .config import BONUS_CHOICES, ConfigError, TrainConfig, load_json, resolve, validate
 
 DEFAULT_BONUSES = ("none", "rnd", "part-rnd")
@@ -410,46 +411,13 @@ def _read_run(run_dir: Path, budget: int | None) -> dict[str, Any] | None:
 
 # ---------------------------------------------------------------------------------------------
 # statistics
-#: two-sided 95% Student-t quantiles t_{0.975, df}. scipy is not a dependency of partaware; when it is
-#: importable :func:`t975` uses scipy.stats.t.ppf, otherwise this table (df 1..30, the standard values, checked
-#: to 1e-10 by integrating the t density) and, past 30, the Cornish-Fisher expansion around the normal
-#: quantile (error < 1e-5 there).
-_T975 = (12.706204736, 4.302652730, 3.182446305, 2.776445105, 2.570581836, 2.446911851, 2.364624252,
-         2.306004135, 2.262157163, 2.228138852, 2.200985160, 2.178812830, 2.160368656, 2.144786688,
-         2.131449546, 2.119905299, 2.109815578, 2.100922040, 2.093024054, 2.085963447, 2.079613845,
-         2.073873068, 2.068657610, 2.063898562, 2.059538553, 2.055529439, 2.051830516, 2.048407142,
-         2.045229642, 2.042272456)
-
-
-def t975(df: int) -> float:
-    """The 0.975 quantile of Student's t with ``df`` degrees of freedom (for a two-sided 95% CI)."""
-    if df < 1:
-        raise ValueError(f"degrees of freedom must be >= 1, got {df}")
-    try:
-        from scipy.stats import t as student_t  # exact, when scipy happens to be installed
-    except ImportError:
-        student_t = None
-    if student_t is not None:
-        return float(student_t.ppf(0.975, df))
-    if df <= len(_T975):
-        return _T975[df - 1]
-    z = 1.959963984540054
-    return z + (z ** 3 + z) / (4 * df) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * df ** 2)
-
-
-def mean_ci(values: Sequence[float]) -> dict[str, Any]:
-    """Mean and 95% CI over seeds: mean +- t_{0.975, n-1} * s / sqrt(n), s the sample std (ddof 1).
-    The interval is ``None`` for fewer than two values."""
+def mean_ci(values: Sequence[float | None]) -> dict[str, Any]:
+    """Mean and 95% CI over seeds (Student t, see stats.mean_ci); the interval is None for fewer than two."""
     xs = [float(v) for v in values if v is not None]
-    n = len(xs)
-    if n == 0:
+    mean, half = stats.mean_ci(xs)
+    if not xs:
         return {"n": 0, "mean": None, "ci95": None}
-    mean = sum(xs) / n
-    if n < 2:
-        return {"n": 1, "mean": mean, "ci95": None}
-    sd = math.sqrt(sum((x - mean) ** 2 for x in xs) / (n - 1))
-    half = t975(n - 1) * sd / math.sqrt(n)
-    return {"n": n, "mean": mean, "ci95": [mean - half, mean + half]}
+    return {"n": len(xs), "mean": mean, "ci95": None if math.isnan(half) else [mean - half, mean + half]}
 
 
 def _median(xs: Sequence[float]) -> float:
@@ -510,16 +478,7 @@ def summarise(out_dir: Path | str, bonuses: Sequence[str] | None = None, seeds: 
         }
     game = games[0] if len(games) == 1 else (games or saved.get("game", "?"))
     return {"game": game, "total_steps": budget, "out": str(out),
-            "t_quantiles": "scipy.stats.t" if _have_scipy() else "built-in table",
             "bonuses": per_bonus, "runs": found}
-
-
-def _have_scipy() -> bool:
-    try:
-        import scipy.stats  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 # ---------------------------------------------------------------------------------------------
@@ -558,7 +517,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         lines.append(f"| {bonus} | {seeds} | {cell_txt} | {g['reached']}/{b['n']} | {med_txt} | {ret_txt} |")
     lines += ["",
               "- final cells: distinct position cells visited by the end of the budget (`coverage/cells`); mean "
-              f"over seeds, 95% CI from Student's t ({summary['t_quantiles']}).",
+              f"over seeds, 95% CI from Student's t.",
               "- goal reached: seeds with an episode of return > 0 within the budget.",
               "- median first-goal step: median over seeds of the `global_step` of the first such episode, "
               "**a seed that never reached the goal counted as the budget** (`>=` when that makes the median "

@@ -38,6 +38,7 @@ import torch
 from .bonus.attention import AttentionIDM
 from .bonus.registry import make_bonus
 from .config import TrainConfig, resolve
+from .stats import mean_ci, roc_auc
 
 #: side of the code grid (the IDM's 7x7 map) over the 84x84 frame
 GRID = 7
@@ -189,30 +190,6 @@ def split_by_position(data: Transitions, split_x: float | None, held_out: int, s
     seen = set(zip(train.room.tolist(), code_cell(train.position).tolist()))
     never = torch.tensor([(r, c) not in seen for r, c in zip(nov.room.tolist(), code_cell(nov.position).tolist())])
     return Split(train=train, familiar=fam, novel=nov, split_x=split_x, never_seen=never)
-
-
-# ------------------------------------------------------------------------------------ statistics
-def roc_auc(positive: np.ndarray, negative: np.ndarray) -> float:
-    """P(a random positive scores above a random negative), ties counted half: the Mann-Whitney U
-    statistic of the positives divided by n_pos * n_neg (scipy computes U with midranks)."""
-    from scipy.stats import mannwhitneyu
-
-    positive, negative = np.asarray(positive, np.float64), np.asarray(negative, np.float64)
-    if positive.size == 0 or negative.size == 0:
-        return float("nan")
-    return float(mannwhitneyu(positive, negative).statistic / (positive.size * negative.size))
-
-
-def mean_ci(values: list[float], level: float = 0.95) -> tuple[float, float]:
-    """Mean over seeds and the half-width of its Student-t confidence interval (nan for one seed)."""
-    from scipy.stats import t
-
-    v = np.asarray([x for x in values if not math.isnan(x)], dtype=np.float64)
-    if v.size == 0:
-        return float("nan"), float("nan")
-    if v.size == 1:
-        return float(v[0]), float("nan")
-    return float(v.mean()), float(t.ppf(0.5 + level / 2, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
 
 
 # ------------------------------------------------------------------------------------- variants
