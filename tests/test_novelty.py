@@ -104,3 +104,13 @@ def test_novelty_bad_input_is_one_line(argv, message, capsys, tmp_path):
     err = capsys.readouterr().err.strip()
     assert err.startswith("partaware: error:") and message in err and "\n" not in err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.ale
+def test_atari_transitions_carry_ram_positions():
+    from partaware.novelty import collect_atari
+
+    data = collect_atari("Seaquest", seed=1, num=120, idm_input="gray84", num_envs=4)
+    assert len(data) == 120 and data.frames.shape == (120, 1, 84, 84)
+    assert int(data.actions.max()) < 18 and (data.room == 0).all()
+    assert ((data.position >= 0) & (data.position < 84)).all()

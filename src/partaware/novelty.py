@@ -85,6 +85,21 @@ def _idm_view(stack: np.ndarray, rgb: np.ndarray | None) -> np.ndarray:
     return rgb if rgb is not None else stack[:, -1:]
 
 
+def _kept(obs: np.ndarray, view: np.ndarray, next_view: np.ndarray, actions: np.ndarray, done: np.ndarray,
+          position: np.ndarray, room: np.ndarray) -> Transitions:
+    """One step of N envs as transitions, without those that ended an episode (their s_{t+1} is a
+    reset frame the action did not cause)."""
+    keep = ~done
+    return Transitions(
+        frames=torch.from_numpy(obs[keep, -1:].copy()),
+        idm_prev=torch.from_numpy(view[keep].copy()),
+        idm_next=torch.from_numpy(next_view[keep].copy()),
+        actions=torch.from_numpy(actions[keep].astype(np.int64)),
+        position=torch.from_numpy(np.asarray(position, dtype=np.float32)[keep]),
+        room=torch.from_numpy(np.asarray(room, dtype=np.int64)[keep]),
+    )
+
+
 def collect_maze(seed: int, num: int, idm_input: str, num_envs: int = 32, walk: int = 16,
                  maze_size: int = 10) -> Transitions:
     """SpriteMaze transitions covering every cell: every ``walk`` steps all agents are put on uniformly
@@ -115,17 +130,11 @@ def collect_maze(seed: int, num: int, idm_input: str, num_envs: int = 32, walk: 
             actions = rng.integers(0, env.num_actions, num_envs)
             obs, _, terminated, truncated, info = env.step(actions)
             next_view = _idm_view(obs, env.rgb() if with_rgb else None)
-            keep = ~(terminated | truncated)
-            pos = info["position"][keep]
-            parts.append(Transitions(
-                frames=torch.from_numpy(obs[keep, -1:].copy()),
-                idm_prev=torch.from_numpy(view[keep].copy()),
-                idm_next=torch.from_numpy(next_view[keep].copy()),
-                actions=torch.from_numpy(actions[keep].astype(np.int64)),
-                position=torch.from_numpy(np.stack([centre[pos[:, 0]], centre[pos[:, 1]]], 1)),
-                room=torch.zeros(int(keep.sum()), dtype=torch.int64),
-            ))
-            collected += int(keep.sum())
+            cell = info["position"]  # (row, col) maze cell -> the sprite's centre pixel
+            position = np.stack([centre[cell[:, 0]], centre[cell[:, 1]]], 1)
+            parts.append(_kept(obs, view, next_view, actions, terminated | truncated, position,
+                               np.zeros(num_envs, dtype=np.int64)))
+            collected += len(parts[-1])
             view = next_view
     env.close()
     return Transitions.cat(parts)[torch.arange(num)]
@@ -145,16 +154,8 @@ def collect_atari(game: str, seed: int, num: int, idm_input: str, num_envs: int 
         actions = rng.integers(0, env.num_actions, num_envs)
         obs, _, terminated, truncated, info = env.step(actions)
         next_view = _idm_view(obs, env.rgb() if env.with_rgb else None)
-        keep = ~(terminated | truncated)
-        parts.append(Transitions(
-            frames=torch.from_numpy(obs[keep, -1:].copy()),
-            idm_prev=torch.from_numpy(view[keep].copy()),
-            idm_next=torch.from_numpy(next_view[keep].copy()),
-            actions=torch.from_numpy(actions[keep].astype(np.int64)),
-            position=torch.from_numpy(np.asarray(info["position"], dtype=np.float32)[keep]),
-            room=torch.from_numpy(np.asarray(info["room"], dtype=np.int64)[keep]),
-        ))
-        collected += int(keep.sum())
+        parts.append(_kept(obs, view, next_view, actions, terminated | truncated, info["position"], info["room"]))
+        collected += len(parts[-1])
         view = next_view
     env.close()
     return Transitions.cat(parts)[torch.arange(num)]
