@@ -28,6 +28,8 @@ BAD = [
     (["--sticky-action-prob", "1.5"], "--sticky-action-prob"),
     (["--total-steps", "many"], "invalid int value"),
     (["--no-such-flag"], "unrecognized arguments"),
+    (["--game", "SpriteMaze", "--maze-size", "17"], "--maze-size must be between 2 and 16"),
+    (["--env-backend", "ram", "--game", "Qbert"], "no RAM address"),
 ]
 
 

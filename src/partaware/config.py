@@ -58,6 +58,7 @@ class TrainConfig:
     frame_skip: int = _f(4, "frames per agent step; the observation max-pools the last two")
     max_episode_steps: int = _f(4500, "episode cap in agent steps (4500 = 18,000 frames, as reference RND)")
     env_threads: int = _f(0, "ALE emulator threads (0 = one per core)")
+    maze_size: int = _f(7, "SpriteMaze only: cells per side of the maze (2..16; the goal is the far corner)")
     env_backend: str = _f("vector", "ALE backend: vector (ale-py's C++ AtariVectorEnv, fastest) or ram (one "
                           "ALE per env in Python, reads RAM so the run logs the agent's position coverage "
                           "and rooms; Seaquest, MontezumaRevenge and Hero, see atari_ram.py)", choices=("vector", "ram"))
@@ -184,6 +185,8 @@ def validate(cfg: TrainConfig) -> None:
          f"--code-n {cfg.code_n} is larger than the {ATTENTION_CELLS} cells of the 7x7 attention map")
     need(cfg.bonus in BONUS_CHOICES, f"unknown bonus {cfg.bonus!r}; choose from {', '.join(BONUS_CHOICES)}")
     need(cfg.torch_threads >= 0 and cfg.env_threads >= 0, "thread counts must be >= 0")
+    need(2 <= cfg.maze_size <= 16, f"--maze-size must be between 2 and 16 (a 3-pixel sprite must fit in a cell "
+         f"of 84 // maze_size pixels), got {cfg.maze_size}")
     need(cfg.bonus != "fixed-feature-rnd" or cfg.fixed_encoder is not None,
          "--bonus fixed-feature-rnd needs --fixed-encoder PATH (see `partaware pretrain-idm --help`)")
 

@@ -193,7 +193,7 @@ def make_env(cfg: TrainConfig, with_rgb: bool = False) -> VecEnv:
     if cfg.game == "SpriteMaze":
         from .maze import SpriteMazeVecEnv
 
-        return SpriteMazeVecEnv(num_envs=cfg.num_envs, max_episode_steps=cfg.max_episode_steps)
+        return SpriteMazeVecEnv(num_envs=cfg.num_envs, maze_size=cfg.maze_size, max_episode_steps=cfg.max_episode_steps)
     if cfg.env_backend == "ram":
         from .atari_ram import RamAtariVecEnv
 
