@@ -228,8 +228,8 @@ class Settings:
     seeds: tuple[int, ...]
 
 
-QUICK = Settings(transitions=6_000, held_out=600, idm_steps=300, idm_batch=64, predictor_steps=400,
-                 predictor_batch=64, evals=4, seeds=(1, 2))
+QUICK = Settings(transitions=5_000, held_out=500, idm_steps=250, idm_batch=64, predictor_steps=300,
+                 predictor_batch=64, evals=3, seeds=(1, 2))
 FULL = Settings(transitions=16_000, held_out=1_500, idm_steps=600, idm_batch=64, predictor_steps=1_000,
                 predictor_batch=64, evals=5, seeds=(1, 2, 3))
 
