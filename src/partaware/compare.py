@@ -517,7 +517,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         lines.append(f"| {bonus} | {seeds} | {cell_txt} | {g['reached']}/{b['n']} | {med_txt} | {ret_txt} |")
     lines += ["",
               "- final cells: distinct position cells visited by the end of the budget (`coverage/cells`); mean "
-              f"over seeds, 95% CI from Student's t.",
+              "over seeds, 95% CI from Student's t.",
               "- goal reached: seeds with an episode of return > 0 within the budget.",
               "- median first-goal step: median over seeds of the `global_step` of the first such episode, "
               "**a seed that never reached the goal counted as the budget** (`>=` when that makes the median "

@@ -9,11 +9,11 @@ from torch import nn
 from torch.distributions import Categorical
 
 from .config import TrainConfig
-from .networks import PolicyNet
+from .networks import PolicyNet, pass_size
 from .storage import Batch
 
-#: samples per forward/backward inside a PPO minibatch (gradients are accumulated)
-PPO_CHUNK = 1024
+#: samples per forward/backward inside a PPO minibatch, (CPU, GPU); gradients are accumulated
+PPO_CHUNK = (256, 1024)
 
 
 class NonFiniteError(FloatingPointError):
@@ -64,13 +64,15 @@ def ppo_losses(policy: PolicyNet, mb: Batch, cfg: TrainConfig) -> dict[str, torc
 
 
 def ppo_step(policy: PolicyNet, optimizer: torch.optim.Optimizer, mb: Batch, cfg: TrainConfig,
-             chunk: int = PPO_CHUNK) -> dict[str, torch.Tensor]:
+             chunk: int | None = None) -> dict[str, torch.Tensor]:
     """One gradient step of the policy on a minibatch. Returns the detached loss terms.
 
     The minibatch's gradient is accumulated over chunks of ``chunk`` samples, each chunk's mean loss
     weighted by its share: the same step as one pass over the whole minibatch, with the activations
-    of one chunk in memory at a time (and, on this CPU, faster per sample than one 4,096 pass).
+    of one chunk in memory at a time (and, on a CPU, faster per sample than one 4,096 pass; see
+    ``networks.pass_size``). ``chunk`` None picks :data:`PPO_CHUNK` for the device.
     """
+    chunk = chunk or pass_size(mb.actions.device, *PPO_CHUNK)
     adv = mb.advantages
     if cfg.norm_adv:  # over the whole minibatch, before it is cut into chunks
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)

@@ -26,18 +26,19 @@ import torch
 import torch.nn.functional as F
 
 from ..config import ConfigError, TrainConfig
-from ..networks import use_channels_last
+from ..networks import pass_size, use_channels_last
 from ..normalize import ObsNormalizer
 from ..storage import Rollout
 from .attention import AttentionIDM, code_change_fraction, soft_code, top_n_code
 from .registry import register
 from .rnd import RNDBonus
 
-#: IDM inputs per no-grad forward pass when computing codes: the float copy of 1,024 RGB frames and the
-#: first conv's output alone are ~0.5 GB, so RGB goes 256 at a time (same codes, a quarter of the peak)
-IDM_CHUNK = {"gray84": 1024, "rgb160": 256}
-#: IDM transitions per forward/backward of a training step (gradients are accumulated)
-IDM_TRAIN_CHUNK = 256
+#: IDM inputs per no-grad forward pass when computing codes, (CPU, GPU) per input (see
+#: networks.pass_size; on a GPU the float copy of 1,024 RGB frames and the first conv's output alone are
+#: ~0.5 GB, so RGB goes 256 at a time there)
+IDM_CHUNK = {"gray84": (256, 1024), "rgb160": (64, 256)}
+#: IDM transitions per forward/backward of a training step, (CPU, GPU); gradients are accumulated
+IDM_TRAIN_CHUNK = (64, 256)
 #: frames kept aside (from the first rollout) to measure how much the code changes per update
 HELD_OUT = 256
 
@@ -102,7 +103,8 @@ class _IDMBonus(RNDBonus):
     # -- inputs --------------------------------------------------------------------------------
     @torch.no_grad()
     def compute_codes(self, idm_obs: torch.Tensor) -> torch.Tensor:
-        out = [self.make_code(part) for part in idm_obs.split(IDM_CHUNK[self.cfg.idm_input])]
+        chunk = pass_size(self.device, *IDM_CHUNK[self.cfg.idm_input])
+        out = [self.make_code(part) for part in idm_obs.split(chunk)]
         return torch.cat(out) if out else torch.empty(0, *self.extra_shape, device=self.device)
 
     def inputs(self, rollout: Rollout, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -155,11 +157,11 @@ class _IDMBonus(RNDBonus):
         """One Adam step of the IDM on the transitions ``index`` (flat t*N+n, none crossing an episode
         end): the mean cross-entropy over all of them, its gradient accumulated over chunks of
         IDM_TRAIN_CHUNK samples, the same step for a fraction of the memory (the RGB activations of
-        1,024 samples alone take ~1.5 GB)."""
+        1,024 samples alone take ~1.5 GB) and, on a CPU, faster per sample."""
         self.idm_optimizer.zero_grad(set_to_none=True)
         total_loss = torch.zeros((), device=self.device)
         total_acc = torch.zeros((), device=self.device)
-        for part in index.split(IDM_TRAIN_CHUNK):
+        for part in index.split(pass_size(self.device, *IDM_TRAIN_CHUNK)):
             loss, acc = self.idm.loss(self.idm_inputs.states(rollout, part), self.idm_inputs.next_states(rollout, part),
                                       rollout.actions.flatten()[part])
             weight = part.numel() / index.numel()

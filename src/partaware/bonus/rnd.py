@@ -13,14 +13,16 @@ import torch
 from torch import nn
 
 from ..config import TrainConfig
-from ..networks import NATURE_FEATURES, as_conv_input, layer_init, nature_convs, use_channels_last
+from ..networks import NATURE_FEATURES, as_conv_input, layer_init, nature_convs, pass_size, use_channels_last
 from ..normalize import ObsNormalizer
 from ..storage import Rollout
 from .base import Bonus
 from .registry import register
 
-#: samples per forward pass when scoring a whole rollout without gradients
-SCORE_CHUNK = 2048
+#: samples per pass, (CPU, GPU), when scoring a whole rollout without gradients and when training
+#: the predictor (gradients accumulated over the chunks: the same step); see networks.pass_size
+SCORE_CHUNK = (256, 2048)
+TRAIN_CHUNK = (128, 4096)
 
 
 class RNDNet(nn.Module):
@@ -103,7 +105,7 @@ class RNDBonus(Bonus):
         self.observe(rollout)
         T, N = rollout.num_steps, rollout.num_envs
         out = torch.empty(T * N, device=self.device)
-        for idx in torch.arange(T * N, device=self.device).split(SCORE_CHUNK):
+        for idx in torch.arange(T * N, device=self.device).split(pass_size(self.device, *SCORE_CHUNK)):
             out[idx] = self.errors(*self.inputs(rollout, idx))
         return out.view(T, N)
 
@@ -111,13 +113,17 @@ class RNDBonus(Bonus):
         # Train on a random share of the minibatch (update_proportion), on the very frames the bonus
         # scored: s_{t+1}, not s_t (cleanrl's RND script trained on s_t).
         keep = torch.rand(index.shape[0], device=self.device) < self.cfg.update_proportion
-        if not keep.any():
+        index = index[keep]
+        if index.numel() == 0:
             return {}
-        loss = self.errors(*self.inputs(rollout, index[keep])).mean()
         self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        total = torch.zeros((), device=self.device)
+        for part in index.split(pass_size(self.device, *TRAIN_CHUNK)):
+            loss = self.errors(*self.inputs(rollout, part)).mean() * (part.numel() / index.numel())
+            loss.backward()
+            total += loss.detach()
         self.optimizer.step()
-        return {"rnd_loss": loss.detach()}
+        return {"rnd_loss": total}
 
     # -- checkpoint ----------------------------------------------------------------------------
     def modules(self) -> dict[str, nn.Module]:
