@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from .config import TrainConfig, resolve
+from .metrics import METRICS_FILE, read_jsonl
 
 
 def machine_info(device: torch.device) -> dict[str, Any]:
@@ -162,7 +163,7 @@ def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str,
         phase_peaks = _reset_peak_rss() and phase_peaks
         trainer.train()
         _sync(dev)
-        rows = [json.loads(line) for line in open(Path(cfg.run_dir) / "metrics.jsonl")][1:]
+        rows = read_jsonl(Path(cfg.run_dir) / METRICS_FILE)[1:]
         out["full_loop_sps"] = len(rows) * cfg.batch_size / sum(cfg.batch_size / r["sps"] for r in rows)
         out["full_over_limit"] = out["full_loop_sps"] / out["parts_limit_sps"]
         # Peak host memory of a training run: the larger of its two phases (random-agent

@@ -23,6 +23,7 @@ import math
 import os
 import shlex
 import signal
+import statistics
 import subprocess
 import sys
 import time
@@ -31,6 +32,7 @@ from typing import Any, Sequence
 
 from . import stats
 from .config import BONUS_CHOICES, ConfigError, TrainConfig, load_json, resolve, validate
+from .metrics import read_jsonl
 
 DEFAULT_BONUSES = ("none", "rnd", "part-rnd")
 DEFAULT_SEEDS = (1, 2, 3)
@@ -350,22 +352,6 @@ def _tail(path: Path, n: int) -> list[str]:
 
 # ---------------------------------------------------------------------------------------------
 # reading run directories
-def _read_jsonl(path: Path) -> list[dict[str, Any]]:
-    rows = []
-    if not path.is_file():
-        return rows
-    with open(path) as fh:
-        for line in fh:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:  # a half-written last row of a killed run
-                break
-    return rows
-
-
 def _read_json(path: Path) -> Any:
     try:
         return json.loads(path.read_text())
@@ -374,7 +360,7 @@ def _read_json(path: Path) -> Any:
 
 
 def _last_step(run_dir: Path) -> int | None:
-    rows = _read_jsonl(run_dir / "metrics.jsonl")
+    rows = read_jsonl(run_dir / "metrics.jsonl")
     steps = [r["global_step"] for r in rows if isinstance(r.get("global_step"), (int, float))]
     return int(max(steps)) if steps else None
 
@@ -382,7 +368,7 @@ def _last_step(run_dir: Path) -> int | None:
 def _read_run(run_dir: Path, budget: int | None) -> dict[str, Any] | None:
     """One run's curves and scalars, cut at the budget (through the first update at or past it)."""
     cfg = _read_json(run_dir / "config.json") or {}
-    rows = [r for r in _read_jsonl(run_dir / "metrics.jsonl") if isinstance(r.get("global_step"), (int, float))]
+    rows = [r for r in read_jsonl(run_dir / "metrics.jsonl") if isinstance(r.get("global_step"), (int, float))]
     if not rows:
         return None
     rows.sort(key=lambda r: r["global_step"])
@@ -394,7 +380,7 @@ def _read_run(run_dir: Path, budget: int | None) -> dict[str, Any] | None:
     cover = [(int(r["global_step"]), int(r["coverage/cells"])) for r in rows if r.get("coverage/cells") is not None]
     rooms = [r["coverage/rooms"] for r in rows if r.get("coverage/rooms") is not None]
     first_goal = None
-    for ep in _read_jsonl(run_dir / "episodes.jsonl"):
+    for ep in read_jsonl(run_dir / "episodes.jsonl"):
         step, ret = ep.get("global_step"), ep.get("return")
         if step is None or ret is None or step > last_step:
             continue
@@ -418,12 +404,6 @@ def mean_ci(values: Sequence[float | None]) -> dict[str, Any]:
     if not xs:
         return {"n": 0, "mean": None, "ci95": None}
     return {"n": len(xs), "mean": mean, "ci95": None if math.isnan(half) else [mean - half, mean + half]}
-
-
-def _median(xs: Sequence[float]) -> float:
-    s = sorted(xs)
-    mid = len(s) // 2
-    return float(s[mid]) if len(s) % 2 else (s[mid - 1] + s[mid]) / 2
 
 
 def _sort_key(bonus: str) -> tuple[int, str]:
@@ -461,7 +441,7 @@ def summarise(out_dir: Path | str, bonuses: Sequence[str] | None = None, seeds: 
         reached = [g for g in goals if g is not None]
         returns = [r["final_return_mean_100"] for r in rs]
         censored = [budget if g is None else g for g in goals]
-        med = _median(censored)
+        med = float(statistics.median(censored))
         per_bonus[bonus] = {
             "seeds": [r["seed"] for r in rs], "n": len(rs), "unfinished_seeds": [r["seed"] for r in rs
                                                                                if not r["finished"]],

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+
+from .metrics import METRICS_FILE, read_jsonl
 
 
 def _matplotlib():
@@ -78,7 +79,7 @@ def learning_curves(run_dirs: list[Path], out: Path, key: str = "return_mean_100
     plt = _matplotlib()
     fig, ax = plt.subplots(figsize=(7, 4))
     for run in run_dirs:
-        rows = [json.loads(line) for line in open(Path(run) / "metrics.jsonl")]
+        rows = read_jsonl(Path(run) / METRICS_FILE)
         xs = [r["global_step"] for r in rows if r.get(key) is not None]
         ys = [r[key] for r in rows if r.get(key) is not None]
         ax.plot(xs, ys, label=Path(run).name)

@@ -35,6 +35,25 @@ def _truncate_lines(path: Path, keep: int) -> None:
         os.replace(tmp, path)
 
 
+def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
+    """The rows of a JSONL log (metrics.jsonl, episodes.jsonl); a missing file has none, and a half-written
+    last row (a run killed mid-write) ends the list."""
+    rows: list[dict[str, Any]] = []
+    path = Path(path)
+    if not path.is_file():
+        return rows
+    with open(path) as fh:
+        for line in fh:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                break
+    return rows
+
+
 def _clean(value: Any) -> Any:
     if hasattr(value, "item"):
         value = value.item()
