@@ -60,7 +60,8 @@ def test_split_by_position_and_never_seen_cells():
 
 
 def test_maze_transitions_cover_the_maze_and_positions_match_the_sprite():
-    data = collect_maze(seed=3, num=400, idm_input="gray84", num_envs=8)
+    data, num_actions = collect_maze(seed=3, num=400, idm_input="gray84", num_envs=8)
+    assert num_actions == 5
     assert len(data) == 400 and data.frames.shape == (400, 1, 84, 84) and data.frames.dtype == torch.uint8
     assert data.idm_prev.shape == data.idm_next.shape == (400, 1, 84, 84)
     torch.testing.assert_close(data.idm_next, data.frames)  # gray84 IDM view of s_{t+1} is its newest frame
@@ -110,7 +111,8 @@ def test_novelty_bad_input_is_one_line(argv, message, capsys, tmp_path):
 def test_atari_transitions_carry_ram_positions():
     from partaware.novelty import collect_atari
 
-    data = collect_atari("Seaquest", seed=1, num=120, idm_input="gray84", num_envs=4)
+    data, num_actions = collect_atari("Seaquest", seed=1, num=120, idm_input="gray84", num_envs=4)
+    assert num_actions == 18
     assert len(data) == 120 and data.frames.shape == (120, 1, 84, 84)
     assert int(data.actions.max()) < 18 and (data.room == 0).all()
     assert ((data.position >= 0) & (data.position < 84)).all()

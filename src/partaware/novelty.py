@@ -37,7 +37,9 @@ import torch
 
 from .bonus.attention import AttentionIDM
 from .bonus.registry import make_bonus
+from .bonus.rnd import SCORE_CHUNK
 from .config import TrainConfig, resolve
+from .networks import pass_size
 from .stats import mean_ci, roc_auc
 
 #: side of the code grid (the IDM's 7x7 map) over the 84x84 frame
@@ -101,7 +103,7 @@ def _kept(obs: np.ndarray, view: np.ndarray, next_view: np.ndarray, actions: np.
 
 
 def collect_maze(seed: int, num: int, idm_input: str, num_envs: int = 32, walk: int = 16,
-                 maze_size: int = 10) -> Transitions:
+                 maze_size: int = 10) -> tuple[Transitions, int]:
     """SpriteMaze transitions covering every cell: every ``walk`` steps all agents are put on uniformly
     random cells (through the env's saved state), then take uniformly random actions. Transitions
     that end an episode (the goal, or the step cap) are dropped: their s_{t+1} is a reset frame.
@@ -137,11 +139,12 @@ def collect_maze(seed: int, num: int, idm_input: str, num_envs: int = 32, walk: 
             collected += len(parts[-1])
             view = next_view
     env.close()
-    return Transitions.cat(parts)[torch.arange(num)]
+    return Transitions.cat(parts)[torch.arange(num)], env.num_actions
 
 
-def collect_atari(game: str, seed: int, num: int, idm_input: str, num_envs: int = 8) -> Transitions:
-    """Random-policy transitions of an ALE game, the agent's position read from RAM (atari_ram.py)."""
+def collect_atari(game: str, seed: int, num: int, idm_input: str, num_envs: int = 8) -> tuple[Transitions, int]:
+    """Random-policy transitions of an ALE game, the agent's position read from RAM (atari_ram.py), and
+    the game's number of actions."""
     from .atari_ram import RamAtariVecEnv
 
     env = RamAtariVecEnv(game, num_envs, with_rgb=idm_input == "rgb160")
@@ -158,7 +161,7 @@ def collect_atari(game: str, seed: int, num: int, idm_input: str, num_envs: int 
         collected += len(parts[-1])
         view = next_view
     env.close()
-    return Transitions.cat(parts)[torch.arange(num)]
+    return Transitions.cat(parts)[torch.arange(num)], env.num_actions
 
 
 @dataclass
@@ -234,7 +237,8 @@ FULL = Settings(transitions=16_000, held_out=1_500, idm_steps=600, idm_batch=64,
                 predictor_batch=64, evals=5, seeds=(1, 2, 3))
 
 
-def _score(bonus: Any, frames: torch.Tensor, codes: torch.Tensor | None, chunk: int = 1024) -> np.ndarray:
+def _score(bonus: Any, frames: torch.Tensor, codes: torch.Tensor | None) -> np.ndarray:
+    chunk = pass_size(bonus.device, *SCORE_CHUNK)
     out = []
     with torch.no_grad():
         for i in range(0, frames.shape[0], chunk):
@@ -343,9 +347,9 @@ def run_novelty(source: str, game: str, settings: Settings, out: Path, idm_input
     for seed in settings.seeds:
         t0 = time.perf_counter()
         if source == "maze":
-            data, num_actions = collect_maze(seed, settings.transitions, idm_input), 5
+            data, num_actions = collect_maze(seed, settings.transitions, idm_input)
         else:
-            data, num_actions = collect_atari(game, seed, settings.transitions, idm_input), _atari_num_actions(game)
+            data, num_actions = collect_atari(game, seed, settings.transitions, idm_input)
         split = split_by_position(data, split_x, settings.held_out, seed)
         idm, idm_curve = train_idm(split.train, num_actions, idm_input, settings.idm_steps, settings.idm_batch,
                                    cfg.idm_lr, seed)
@@ -379,16 +383,6 @@ def run_novelty(source: str, game: str, settings: Settings, out: Path, idm_input
     (out / "novelty.md").write_text(markdown_table(result) + "\n")
     plot_novelty(result, out / "novelty.png")
     return result
-
-
-def _atari_num_actions(game: str) -> int:
-    from .atari_ram import RamAtariVecEnv
-
-    env = RamAtariVecEnv(game, 1)
-    try:
-        return int(env.num_actions)
-    finally:
-        env.close()
 
 
 def summarise(rows: list[dict[str, Any]], variants: tuple[Variant, ...]) -> list[dict[str, Any]]:
