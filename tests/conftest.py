@@ -36,7 +36,7 @@ class FakeVecEnv:
     def _frame(self) -> np.ndarray:
         frames = np.repeat(self.background[None], self.num_envs, 0)
         for i, (r, c) in enumerate(self.pos):
-            frames[i, r:r + 4, c:c + 4] = 255
+            frames[i, r : r + 4, c : c + 4] = 255
         noise = self.rng.integers(0, 8, frames.shape, dtype=np.uint8)
         return frames + noise
 
@@ -78,8 +78,12 @@ class FakeVecEnv:
         return {"fake": True, "num_envs": self.num_envs, "max_len": self.max_len}
 
     def get_state(self) -> dict:
-        return {"rng": self.rng.bit_generator.state, "pos": torch.from_numpy(self.pos.copy()),
-                "t": torch.from_numpy(self.t.copy()), "stack": torch.from_numpy(self.stack.copy())}
+        return {
+            "rng": self.rng.bit_generator.state,
+            "pos": torch.from_numpy(self.pos.copy()),
+            "t": torch.from_numpy(self.t.copy()),
+            "stack": torch.from_numpy(self.stack.copy()),
+        }
 
     def set_state(self, state: dict) -> None:
         self.rng = np.random.default_rng()
@@ -98,9 +102,20 @@ def fake_env_cls():
 
 
 def tiny_config(tmp_path: Path, **changes) -> TrainConfig:
-    base = TrainConfig(game="Seaquest", bonus="rnd", num_envs=4, num_steps=16, num_minibatches=2,
-                       update_epochs=2, total_steps=4 * 16 * 3, obs_norm_init_iters=1,
-                       run_dir=str(tmp_path / "run"), progress=False, checkpoint_every=1, seed=3)
+    base = TrainConfig(
+        game="Seaquest",
+        bonus="rnd",
+        num_envs=4,
+        num_steps=16,
+        num_minibatches=2,
+        update_epochs=2,
+        total_steps=4 * 16 * 3,
+        obs_norm_init_iters=1,
+        run_dir=str(tmp_path / "run"),
+        progress=False,
+        checkpoint_every=1,
+        seed=3,
+    )
     return resolve(dataclasses.replace(base, **changes))
 
 

@@ -2,7 +2,7 @@
 
 import torch
 
-from partaware.advantages import gae
+from partaware.agent.advantages import gae
 
 
 def test_gae_by_hand_episodic():
@@ -37,8 +37,8 @@ def test_gae_constant_value_lambda_one_is_discounted_return():
     d = torch.zeros(T, N)
     d[2, 0] = 1.0
     adv, _ = gae(r, torch.zeros(T, N), torch.zeros(N), d, g, 1.0)
-    expected0 = [1 + g + g * g, 1 + g, 1.0] + [sum(g ** k for k in range(3 - i)) for i in range(3)]
-    expected1 = [sum(g ** k for k in range(T - i)) for i in range(T)]
+    expected0 = [1 + g + g * g, 1 + g, 1.0] + [sum(g**k for k in range(3 - i)) for i in range(3)]
+    expected1 = [sum(g**k for k in range(T - i)) for i in range(T)]
     torch.testing.assert_close(adv[:, 0], torch.tensor(expected0))
     torch.testing.assert_close(adv[:, 1], torch.tensor(expected1))
 
@@ -50,5 +50,5 @@ def test_gae_batched_over_envs_matches_one_env_at_a_time():
     d = (torch.rand(T, N) < 0.2).float()
     adv, _ = gae(r, v, nv, d, 0.99, 0.95)
     for n in range(N):
-        one, _ = gae(r[:, n:n + 1], v[:, n:n + 1], nv[n:n + 1], d[:, n:n + 1], 0.99, 0.95)
-        torch.testing.assert_close(adv[:, n:n + 1], one)
+        one, _ = gae(r[:, n : n + 1], v[:, n : n + 1], nv[n : n + 1], d[:, n : n + 1], 0.99, 0.95)
+        torch.testing.assert_close(adv[:, n : n + 1], one)

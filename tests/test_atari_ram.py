@@ -5,10 +5,17 @@ import json
 import numpy as np
 import pytest
 
-from partaware.atari_ram import (POSITION_CELL_PX, RAM_LAYOUTS, RamAtariVecEnv, find_sprite,
-                                 position_from_ram, positions_supported, ram_layout)
-from partaware.config import ConfigError
 from conftest import tiny_config
+from partaware.config import ConfigError
+from partaware.envs.atari_ram import (
+    POSITION_CELL_PX,
+    RAM_LAYOUTS,
+    RamAtariVecEnv,
+    find_sprite,
+    position_from_ram,
+    positions_supported,
+    ram_layout,
+)
 
 # Largest distance, in 84x84 observation pixels, between the RAM-derived position and the centre of
 # the sprite found by its colours, measured over thousands of frames (see atari_ram's docstring):
@@ -116,7 +123,7 @@ def test_montezuma_starts_in_room_1_and_seaquest_has_no_rooms():
 def test_shapes_dtypes_settings_and_rgb():
     env = RamAtariVecEnv("Seaquest", 3, with_rgb=True)
     assert env.num_actions == 18 and env.provides_rgb and env.position_cell_px == pytest.approx(8.4)
-    assert POSITION_CELL_PX * 10 == pytest.approx(84)
+    assert pytest.approx(84) == POSITION_CELL_PX * 10
     obs = env.reset(seed=0)
     assert obs.shape == (3, 4, 84, 84) and obs.dtype == np.uint8 and (obs[:, :3] == 0).all()
     rgb = env.rgb()
@@ -125,9 +132,14 @@ def test_shapes_dtypes_settings_and_rgb():
     assert obs.shape == (3, 4, 84, 84) and obs.dtype == np.uint8
     assert rew.shape == (3,) and rew.dtype == np.float32
     assert term.dtype == bool and trunc.dtype == bool and term.shape == trunc.shape == (3,)
-    for key, shape, dtype in [("position", (3, 2), np.float32), ("final_position", (3, 2), np.float32),
-                              ("room", (3,), np.int64), ("final_room", (3,), np.int64),
-                              ("final_obs", (3, 4, 84, 84), np.uint8), ("lives", (3,), np.int64)]:
+    for key, shape, dtype in [
+        ("position", (3, 2), np.float32),
+        ("final_position", (3, 2), np.float32),
+        ("room", (3,), np.int64),
+        ("final_room", (3,), np.int64),
+        ("final_obs", (3, 4, 84, 84), np.uint8),
+        ("lives", (3,), np.int64),
+    ]:
         assert info[key].shape == shape and info[key].dtype == dtype, key
     assert ((info["position"] >= 0) & (info["position"] < 84)).all()
     assert env.with_rgb is True
@@ -205,7 +217,7 @@ def test_autoreset_gives_final_obs_and_new_episode_position():
 @pytest.mark.ale
 def test_same_observations_as_the_ale_vector_env_rgb_path(tmp_path):
     """Bit for bit the frames, rewards and episode ends of ``AtariVecEnv(with_rgb=True)`` (sticky 0.25)."""
-    from partaware.envs import AtariVecEnv
+    from partaware.envs.atari import AtariVecEnv
 
     ref = AtariVecEnv(tiny_config(tmp_path, num_envs=2, max_episode_steps=30, env_threads=1), with_rgb=True)
     env = RamAtariVecEnv("Seaquest", 2, with_rgb=True, max_episode_steps=30)

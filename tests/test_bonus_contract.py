@@ -1,15 +1,14 @@
 """One contract for every registered bonus, and the part-aware properties of Eq. 13-14."""
 
-
 import pytest
 import torch
 
+from partaware.agent.storage import Rollout
+from partaware.bonus.attention import AttentionIDM
 from partaware.bonus.registry import available, make_bonus, needs_rgb
 from partaware.bonus.rnd import RNDBonus
 from partaware.config import ConfigError, validate
-from partaware.pretrain import save_pretrained
-from partaware.bonus.attention import AttentionIDM
-from partaware.storage import Rollout
+from partaware.studies.pretrain import save_pretrained
 
 NUM_ACTIONS = 5
 
@@ -31,19 +30,28 @@ def pretrained(tmp_path):
         path = tmp_path / f"idm-{idm_input}.pt"
         save_pretrained(AttentionIDM(NUM_ACTIONS, idm_input), path, {"game": "test"})
         return str(path)
+
     return make
 
 
-BONUSES = [(b, inp) for b in available() for inp in ("gray84", "rgb160")
-           if not (b in ("none", "rnd") and inp == "rgb160")]
+BONUSES = [
+    (b, inp) for b in available() for inp in ("gray84", "rgb160") if not (b in ("none", "rnd") and inp == "rgb160")
+]
 
 
 @pytest.mark.parametrize("name,idm_input", BONUSES)
 def test_every_bonus_honours_the_contract(tiny_cfg, pretrained, name, idm_input):
     torch.manual_seed(0)
     extra = {"fixed_encoder": pretrained(idm_input)} if name == "fixed-feature-rnd" else {}
-    cfg = tiny_cfg(bonus=name, idm_input=idm_input, update_proportion=1.0, idm_update_proportion=1.0,
-                   bonus_lr=1e-3, idm_lr=1e-3, **extra)
+    cfg = tiny_cfg(
+        bonus=name,
+        idm_input=idm_input,
+        update_proportion=1.0,
+        idm_update_proportion=1.0,
+        bonus_lr=1e-3,
+        idm_lr=1e-3,
+        **extra,
+    )
     bonus = make_bonus(cfg, NUM_ACTIONS, torch.device("cpu"))
     ro = _rollout(needs_rgb(cfg))
     bonus.init_stats(ro.next_frames.flatten(0, 1), None if ro.rgb is None else ro.rgb[1:].flatten(0, 1))
@@ -111,8 +119,7 @@ def test_idm_skips_transitions_that_cross_an_episode_end(tiny_cfg):
 def test_never_seen_code_raises_part_rnd_bonus_on_a_familiar_frame(tiny_cfg, fusion):
     """Eq. 14: with the frame held fixed, a code the predictor never saw gets a higher bonus."""
     torch.manual_seed(0)
-    cfg = tiny_cfg(bonus="part-rnd", idm_input="gray84", code_fusion=fusion, update_proportion=1.0,
-                   bonus_lr=1e-3)
+    cfg = tiny_cfg(bonus="part-rnd", idm_input="gray84", code_fusion=fusion, update_proportion=1.0, bonus_lr=1e-3)
     bonus = make_bonus(cfg, NUM_ACTIONS, torch.device("cpu"))
     g = torch.Generator().manual_seed(0)
     frames = torch.randint(0, 256, (64, 1, 84, 84), generator=g, dtype=torch.uint8)

@@ -9,8 +9,19 @@ import pytest
 
 from partaware.cli import main
 
-TINY = ["--num-envs", "2", "--num-steps", "8", "--num-minibatches", "2", "--total-steps", "16",
-        "--obs-norm-init-iters", "0", "--no-progress"]
+TINY = [
+    "--num-envs",
+    "2",
+    "--num-steps",
+    "8",
+    "--num-minibatches",
+    "2",
+    "--total-steps",
+    "16",
+    "--obs-norm-init-iters",
+    "0",
+    "--no-progress",
+]
 
 
 def _snapshot(root: Path) -> dict[str, float]:
@@ -77,9 +88,23 @@ def test_unwritable_parent_is_refused(tmp_path, capsys):
 
 
 def test_help_explains_every_flag():
-    out = subprocess.run([sys.executable, "-m", "partaware.cli", "train", "--help"],
-                         capture_output=True, text=True, check=True).stdout
-    for flag in ("--game", "--bonus", "--total-steps", "--num-envs", "--num-steps", "--seed", "--run-dir",
-                 "--resume", "--int-coef", "--update-proportion", "--code-n", "--idm-lr", "--idm-input"):
+    out = subprocess.run(
+        [sys.executable, "-m", "partaware.cli", "train", "--help"], capture_output=True, text=True, check=True
+    ).stdout
+    for flag in (
+        "--game",
+        "--bonus",
+        "--total-steps",
+        "--num-envs",
+        "--num-steps",
+        "--seed",
+        "--run-dir",
+        "--resume",
+        "--int-coef",
+        "--update-proportion",
+        "--code-n",
+        "--idm-lr",
+        "--idm-input",
+    ):
         assert flag in out, flag
     assert "gamma_E" in out and "default" in out

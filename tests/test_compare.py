@@ -11,42 +11,49 @@ from pathlib import Path
 
 import pytest
 
-from partaware import compare
-from partaware.cli import _Parser
+from partaware.cli import dispatch
 from partaware.cli import main as cli_main
 from partaware.config import TrainConfig, resolve, save_json
+from partaware.errors import UserError
+from partaware.studies import compare
 
 TINY_TRAIN = ["--num-steps", "16", "--num-minibatches", "2", "--update-epochs", "1", "--obs-norm-init-iters", "1"]
-TINY = ["--game", "SpriteMaze", "--num-envs", "4", "--no-progress",
-        *[f"--train-arg={a}" for a in TINY_TRAIN]]
+TINY = ["--game", "SpriteMaze", "--num-envs", "4", "--no-progress", *[f"--train-arg={a}" for a in TINY_TRAIN]]
 
 
-def parse(argv):
-    parser = _Parser(prog="partaware")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    compare.add_parser(sub)
-    return parser.parse_args(["compare", *argv])
+def run_compare(argv):
+    """``partaware compare ARGV`` through the real parser, with a user error raised, not printed."""
+    return dispatch(["compare", *argv])
 
 
 # -- hand-made run directories ------------------------------------------------------------------
-def _write_run(out: Path, bonus: str, seed: int, cells: list[int], episodes: list[tuple[int, float]],
-               step: int = 100, ret100: float | None = None) -> None:
+def _write_run(
+    out: Path,
+    bonus: str,
+    seed: int,
+    cells: list[int],
+    episodes: list[tuple[int, float]],
+    step: int = 100,
+    ret100: float | None = None,
+) -> None:
     d = out / f"{bonus}-s{seed}"
     d.mkdir(parents=True)
     (d / "config.json").write_text(json.dumps({"game": "SpriteMaze", "bonus": bonus, "seed": seed}))
-    rows = [{"global_step": step * (i + 1), "coverage/cells": c, "return_mean_100": ret100}
-            for i, c in enumerate(cells)]
+    rows = [
+        {"global_step": step * (i + 1), "coverage/cells": c, "return_mean_100": ret100} for i, c in enumerate(cells)
+    ]
     (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    (d / "episodes.jsonl").write_text("".join(json.dumps({"global_step": s, "env": 0, "return": r, "length": 5}) + "\n"
-                                              for s, r in episodes))
+    (d / "episodes.jsonl").write_text(
+        "".join(json.dumps({"global_step": s, "env": 0, "return": r, "length": 5}) + "\n" for s, r in episodes)
+    )
 
 
 def test_summarise_first_goal_never_reached_mean_and_ci(tmp_path):
     out = tmp_path / "cmp"
     # rnd: cells at the budget (step 400) 10, 14, 18; s3 logs past the budget, which must be ignored
     _write_run(out, "rnd", 1, [3, 5, 8, 10], [(100, 0.0), (200, 1.0), (300, 1.0)], ret100=1.0)
-    _write_run(out, "rnd", 2, [4, 6, 9, 14], [(250, 0.0)])                     # never scored
-    _write_run(out, "rnd", 3, [5, 7, 9, 18, 30], [(500, 1.0)], ret100=0.5)     # scored only past the budget
+    _write_run(out, "rnd", 2, [4, 6, 9, 14], [(250, 0.0)])  # never scored
+    _write_run(out, "rnd", 3, [5, 7, 9, 18, 30], [(500, 1.0)], ret100=0.5)  # scored only past the budget
     _write_run(out, "none", 1, [1, 2, 3, 4], [(300, 2.0)], ret100=2.0)
     _write_run(out, "none", 2, [1, 2, 3, 6], [(100, 1.0), (50, 0.0)], ret100=1.0)
     s = compare.summarise(out, total_steps=400)
@@ -62,14 +69,17 @@ def test_summarise_first_goal_never_reached_mean_and_ci(tmp_path):
     assert g["reached"] == 1 and g["fraction_reached"] == pytest.approx(1 / 3)
     assert g["median_step_never_reached_as_budget"] == 400 and g["median_is_censored"]
     assert g["mean_of_reached"] == {"n": 1, "mean": 200.0, "ci95": None}
-    assert rnd["final_return_mean_100"] == {"n": 2, "mean": 0.75, "ci95": pytest.approx([0.75 - 12.706204736 * 0.25,
-                                                                                       0.75 + 12.706204736 * 0.25])}
+    assert rnd["final_return_mean_100"] == {
+        "n": 2,
+        "mean": 0.75,
+        "ci95": pytest.approx([0.75 - 12.706204736 * 0.25, 0.75 + 12.706204736 * 0.25]),
+    }
 
     none = s["bonuses"]["none"]
     g = none["first_goal"]
     assert g["per_seed"] == {"1": 300, "2": 100} and g["fraction_reached"] == 1.0
     assert g["median_step_never_reached_as_budget"] == 200 and not g["median_is_censored"]
-    half = 12.706204736 * math.sqrt(2 * 100.0 ** 2) / math.sqrt(2)
+    half = 12.706204736 * math.sqrt(2 * 100.0**2) / math.sqrt(2)
     assert g["mean_of_reached"]["ci95"] == pytest.approx([200 - half, 200 + half])
     assert none["final_cells"]["ci95"] == pytest.approx([5 - 12.706204736, 5 + 12.706204736])  # sd([4,6]) = sqrt 2
     assert none["final_return_mean_100"]["mean"] == pytest.approx(1.5)
@@ -105,31 +115,55 @@ BAD = [
 @pytest.mark.parametrize("extra,message", BAD, ids=[m for _, m in BAD])
 def test_bad_input_is_one_line_value_error_nothing_created(tmp_path, extra, message):
     out = tmp_path / "cmp"
-    with pytest.raises(ValueError, match=message) as info:
-        compare.run(parse([*TINY, "--total-steps", "64", "--out", str(out), *extra]))
+    with pytest.raises(UserError, match=message) as info:
+        run_compare([*TINY, "--total-steps", "64", "--out", str(out), *extra])
     assert "\n" not in str(info.value)
     assert not out.exists()
 
 
 def test_out_is_a_file_and_foreign_run_dirs_are_refused(tmp_path):
     (tmp_path / "f").write_text("x")
-    with pytest.raises(ValueError, match="exists and is not a directory"):
-        compare.run(parse([*TINY, "--total-steps", "64", "--out", str(tmp_path / "f")]))
+    with pytest.raises(UserError, match="exists and is not a directory"):
+        run_compare([*TINY, "--total-steps", "64", "--out", str(tmp_path / "f")])
     out = tmp_path / "cmp"
-    other = resolve(TrainConfig(game="SpriteMaze", bonus="none", seed=1, num_envs=8, num_steps=16, num_minibatches=2,
-                                update_epochs=1, obs_norm_init_iters=1, run_dir=str(out / "none-s1")))
+    other = resolve(
+        TrainConfig(
+            game="SpriteMaze",
+            bonus="none",
+            seed=1,
+            num_envs=8,
+            num_steps=16,
+            num_minibatches=2,
+            update_epochs=1,
+            obs_norm_init_iters=1,
+            run_dir=str(out / "none-s1"),
+        )
+    )
     (out / "none-s1").mkdir(parents=True)
     save_json(other, out / "none-s1" / "config.json")
-    with pytest.raises(ValueError, match="trained with --num-envs 8 but this comparison asks for 4"):
-        compare.run(parse([*TINY, "--total-steps", "64", "--bonus", "none", "--seeds", "1", "--out", str(out)]))
+    with pytest.raises(UserError, match="trained with --num-envs 8 but this comparison asks for 4"):
+        run_compare([*TINY, "--total-steps", "64", "--bonus", "none", "--seeds", "1", "--out", str(out)])
 
 
 # -- real (tiny) comparisons ------------------------------------------------------------------
 def test_end_to_end_then_skip_finished(tmp_path, monkeypatch, capsys):
     out = tmp_path / "cmp"
-    argv = [*TINY, "--bonus", "none", "rnd", "--seeds", "1", "2", "--total-steps", "128", "--jobs", "2",
-            "--out", str(out)]
-    assert compare.run(parse(argv)) == 0
+    argv = [
+        *TINY,
+        "--bonus",
+        "none",
+        "rnd",
+        "--seeds",
+        "1",
+        "2",
+        "--total-steps",
+        "128",
+        "--jobs",
+        "2",
+        "--out",
+        str(out),
+    ]
+    assert run_compare(argv) == 0
     for name in ("none-s1", "none-s2", "rnd-s1", "rnd-s2"):
         rows = [json.loads(line) for line in (out / name / "metrics.jsonl").read_text().splitlines()]
         assert [r["global_step"] for r in rows] == [64, 128]
@@ -150,25 +184,43 @@ def test_end_to_end_then_skip_finished(tmp_path, monkeypatch, capsys):
 
     monkeypatch.setattr(compare.subprocess, "Popen", no_launch)
     start = time.perf_counter()
-    assert compare.run(parse(argv)) == 0
+    assert run_compare(argv) == 0
     assert time.perf_counter() - start < 10
     assert {p: p.stat().st_mtime_ns for p in out.glob("*/metrics.jsonl")} == before
     (out / "compare.png").unlink()
-    assert compare.run(parse(["--plot-only", "--out", str(out), "--no-progress"])) == 0
+    assert run_compare(["--plot-only", "--out", str(out), "--no-progress"]) == 0
     assert (out / "compare.png").is_file()
 
 
 def test_unfinished_run_is_resumed(tmp_path):
     out = tmp_path / "cmp"
     run_dir = out / "none-s1"
-    code = cli_main(["train", "--game", "SpriteMaze", "--bonus", "none", "--seed", "1", "--num-envs", "4",
-                     "--total-steps", "64", "--run-dir", str(run_dir), "--no-progress", "--torch-threads", "1",
-                     "--reset-after-obs-init", *TINY_TRAIN])
+    code = cli_main(
+        [
+            "train",
+            "--game",
+            "SpriteMaze",
+            "--bonus",
+            "none",
+            "--seed",
+            "1",
+            "--num-envs",
+            "4",
+            "--total-steps",
+            "64",
+            "--run-dir",
+            str(run_dir),
+            "--no-progress",
+            "--torch-threads",
+            "1",
+            "--reset-after-obs-init",
+            *TINY_TRAIN,
+        ]
+    )
     assert code == 0
     first = (run_dir / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(r)["global_step"] for r in first] == [64]
-    assert compare.run(parse([*TINY, "--bonus", "none", "--seeds", "1", "--total-steps", "128",
-                              "--out", str(out)])) == 0
+    assert run_compare([*TINY, "--bonus", "none", "--seeds", "1", "--total-steps", "128", "--out", str(out)]) == 0
     rows = (run_dir / "metrics.jsonl").read_text().splitlines()
     assert rows[0] == first[0]  # continued, not restarted
     assert [(json.loads(r)["global_step"], json.loads(r)["iteration"]) for r in rows] == [(64, 1), (128, 2)]
@@ -185,8 +237,7 @@ def test_a_failing_run_reports_its_stderr_and_the_others_go_on(tmp_path, monkeyp
         return [sys.executable, "-c", f"open({str(ran)!r}, 'a').write({r['name']!r})"]
 
     monkeypatch.setattr(compare, "_child_command", fake_command)
-    code = compare.run(parse([*TINY, "--bonus", "rnd", "none", "--seeds", "1", "--total-steps", "64",
-                              "--out", str(out)]))
+    code = run_compare([*TINY, "--bonus", "rnd", "none", "--seeds", "1", "--total-steps", "64", "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 1
     assert "rnd-s1| boom: bad things" in err

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from partaware.maze import SpriteMazeVecEnv
+from partaware.envs.maze import SpriteMazeVecEnv
 from partaware.metrics import Coverage
 from partaware.train import Trainer
 
@@ -17,8 +17,14 @@ def test_coverage_counts_distinct_cells_and_rooms():
     cov.update({"position": np.array([[0.0, 0.0], [9.9, 9.9], [10.0, 0.0]]), "room": np.array([1, 1, 1])})
     assert cov.metrics() == {"coverage/cells": 2, "coverage/rooms": 1}
     # the same cell in another room is another cell; final_position (before autoreset) counts too
-    cov.update({"position": np.array([[0.0, 0.0]]), "room": np.array([2]),
-                "final_position": np.array([[55.0, 71.0]]), "final_room": np.array([1])})
+    cov.update(
+        {
+            "position": np.array([[0.0, 0.0]]),
+            "room": np.array([2]),
+            "final_position": np.array([[55.0, 71.0]]),
+            "final_room": np.array([1]),
+        }
+    )
     assert cov.metrics() == {"coverage/cells": 4, "coverage/rooms": 2}
     restored = Coverage()
     restored.load_state_dict(cov.state_dict())

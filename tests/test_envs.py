@@ -3,14 +3,22 @@
 import numpy as np
 import pytest
 
-from partaware.config import ConfigError
-from partaware.envs import AtariVecEnv, resolve_game
 from conftest import tiny_config
+from partaware.config import ConfigError
+from partaware.envs import resolve_game
+from partaware.envs.atari import AtariVecEnv
 
 
-@pytest.mark.parametrize("name,rom", [("Seaquest", "seaquest"), ("MontezumaRevenge", "montezuma_revenge"),
-                                      ("ALE/Qbert-v5", "qbert"), ("ALE/MsPacman-v5", "ms_pacman"),
-                                      ("hero", "hero")])
+@pytest.mark.parametrize(
+    "name,rom",
+    [
+        ("Seaquest", "seaquest"),
+        ("MontezumaRevenge", "montezuma_revenge"),
+        ("ALE/Qbert-v5", "qbert"),
+        ("ALE/MsPacman-v5", "ms_pacman"),
+        ("hero", "hero"),
+    ],
+)
 def test_resolve_game(name, rom):
     assert resolve_game(name) == rom
 
@@ -56,7 +64,7 @@ def test_rgb_path_gives_both_views_close_to_ale_gray(tmp_path):
 def test_episode_cap_truncates_with_final_obs(tmp_path, with_rgb):
     env = AtariVecEnv(tiny_config(tmp_path, num_envs=2, max_episode_steps=25), with_rgb=with_rgb)
     obs = env.reset(seed=0)
-    for t in range(25):
+    for _ in range(25):
         prev = obs
         obs, _, term, trunc, info = env.step(np.zeros(2, dtype=np.int64))
     assert trunc.all() and not term.any()

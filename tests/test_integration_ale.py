@@ -14,9 +14,30 @@ pytestmark = pytest.mark.ale
 @pytest.mark.parametrize("bonus", ["rnd", "none"])
 def test_train_then_resume_on_seaquest(tmp_path, bonus):
     run = tmp_path / "run"
-    args = ["train", "--game", "Seaquest", "--bonus", bonus, "--num-envs", "4", "--num-steps", "16",
-            "--num-minibatches", "2", "--update-epochs", "1", "--obs-norm-init-iters", "1",
-            "--checkpoint-every", "1", "--no-progress", "--seed", "0", "--run-dir", str(run)]
+    args = [
+        "train",
+        "--game",
+        "Seaquest",
+        "--bonus",
+        bonus,
+        "--num-envs",
+        "4",
+        "--num-steps",
+        "16",
+        "--num-minibatches",
+        "2",
+        "--update-epochs",
+        "1",
+        "--obs-norm-init-iters",
+        "1",
+        "--checkpoint-every",
+        "1",
+        "--no-progress",
+        "--seed",
+        "0",
+        "--run-dir",
+        str(run),
+    ]
     assert main([*args, "--total-steps", "128"]) == 0
     rows = [json.loads(l) for l in open(run / "metrics.jsonl")]
     assert [r["global_step"] for r in rows] == [64, 128]
@@ -32,11 +53,34 @@ def test_train_then_resume_on_seaquest(tmp_path, bonus):
     assert load_file(checkpoint_paths(run)[-1])["iteration"] == 4
 
 
-TINY = ["--game", "Seaquest", "--num-envs", "4", "--num-steps", "16", "--num-minibatches", "2",
-        "--update-epochs", "1", "--obs-norm-init-iters", "1", "--no-progress", "--seed", "0",
-        "--total-steps", "128"]
-DIAGNOSTICS = ("loss/idm_loss", "loss/rnd_loss", "code/z_change", "code/alpha_change", "code/f_change",
-               "code/target_share", "bonus/raw_mean")
+TINY = [
+    "--game",
+    "Seaquest",
+    "--num-envs",
+    "4",
+    "--num-steps",
+    "16",
+    "--num-minibatches",
+    "2",
+    "--update-epochs",
+    "1",
+    "--obs-norm-init-iters",
+    "1",
+    "--no-progress",
+    "--seed",
+    "0",
+    "--total-steps",
+    "128",
+]
+DIAGNOSTICS = (
+    "loss/idm_loss",
+    "loss/rnd_loss",
+    "code/z_change",
+    "code/alpha_change",
+    "code/f_change",
+    "code/target_share",
+    "bonus/raw_mean",
+)
 
 
 @pytest.fixture(scope="module")
@@ -63,9 +107,14 @@ def test_part_rnd_rgb160_writes_diagnostics_and_attention_figure(part_rnd_run, t
     assert out.stat().st_size > 10_000 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.mark.parametrize("bonus,extra", [("part-rnd", ["--idm-input", "gray84", "--code-n", "20"]),
-                                         ("soft-rnd", ["--idm-input", "gray84"]),
-                                         ("feature-rnd", ["--idm-input", "gray84"])])
+@pytest.mark.parametrize(
+    "bonus,extra",
+    [
+        ("part-rnd", ["--idm-input", "gray84", "--code-n", "20"]),
+        ("soft-rnd", ["--idm-input", "gray84"]),
+        ("feature-rnd", ["--idm-input", "gray84"]),
+    ],
+)
 def test_ablations_run_on_seaquest(tmp_path, bonus, extra):
     run = tmp_path / "run"
     assert main(["train", *TINY, "--bonus", bonus, *extra, "--run-dir", str(run)]) == 0
@@ -76,14 +125,48 @@ def test_ablations_run_on_seaquest(tmp_path, bonus, extra):
 
 def test_fixed_feature_rnd_from_a_pretrained_encoder(part_rnd_run, tmp_path):
     encoder = tmp_path / "idm.pt"
-    assert main(["pretrain-idm", str(part_rnd_run), "--out", str(encoder), "--transitions", "256",
-                 "--num-envs", "4", "--epochs", "1", "--batch-size", "64", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "pretrain-idm",
+                str(part_rnd_run),
+                "--out",
+                str(encoder),
+                "--transitions",
+                "256",
+                "--num-envs",
+                "4",
+                "--epochs",
+                "1",
+                "--batch-size",
+                "64",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     run = tmp_path / "run"
-    assert main(["train", *TINY, "--bonus", "fixed-feature-rnd", "--fixed-encoder", str(encoder),
-                 "--idm-input", "rgb160", "--run-dir", str(run)]) == 0
+    assert (
+        main(
+            [
+                "train",
+                *TINY,
+                "--bonus",
+                "fixed-feature-rnd",
+                "--fixed-encoder",
+                str(encoder),
+                "--idm-input",
+                "rgb160",
+                "--run-dir",
+                str(run),
+            ]
+        )
+        == 0
+    )
     _check_diagnostics(run, idm_trained=False)
     # the frozen encoder did not move
     from partaware.checkpoint import load_file as load
+
     trained = load(checkpoint_paths(run)[-1])["bonus"]["idm"]
     original = torch.load(encoder, weights_only=True)["idm"]
     assert all(torch.equal(trained[k], original[k]) for k in original)

@@ -1,4 +1,4 @@
-"""Tests for the SpriteMaze synthetic pixel environment (partaware.maze)."""
+"""Tests for the SpriteMaze synthetic pixel environment (partaware.envs.maze)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import gymnasium
 import numpy as np
 import pytest
 
-from partaware.maze import (
+from partaware.envs.maze import (
     AGENT_LEVEL,
     ENV_ID,
     SpriteMazeEnv,

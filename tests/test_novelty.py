@@ -8,9 +8,17 @@ import pytest
 import torch
 
 from partaware.cli import main
-from partaware.novelty import (VARIANTS, Settings, Transitions, code_cell, collect_maze, oracle_code, run_novelty,
-                               split_by_position)
 from partaware.stats import mean_ci, roc_auc
+from partaware.studies.novelty import (
+    VARIANTS,
+    Settings,
+    Transitions,
+    code_cell,
+    collect_maze,
+    oracle_code,
+    run_novelty,
+    split_by_position,
+)
 
 
 def test_roc_auc_matches_a_hand_computed_case():
@@ -39,9 +47,14 @@ def test_code_cells_and_oracle_code():
 def _fake(positions, rooms=None):
     n = len(positions)
     frames = torch.zeros(n, 1, 84, 84, dtype=torch.uint8)
-    return Transitions(frames=frames, idm_prev=frames, idm_next=frames, actions=torch.zeros(n, dtype=torch.long),
-                       position=torch.tensor(positions, dtype=torch.float32),
-                       room=torch.tensor(rooms or [0] * n, dtype=torch.long))
+    return Transitions(
+        frames=frames,
+        idm_prev=frames,
+        idm_next=frames,
+        actions=torch.zeros(n, dtype=torch.long),
+        position=torch.tensor(positions, dtype=torch.float32),
+        room=torch.tensor(rooms or [0] * n, dtype=torch.long),
+    )
 
 
 def test_split_by_position_and_never_seen_cells():
@@ -77,11 +90,20 @@ def test_maze_transitions_cover_the_maze_and_positions_match_the_sprite():
 
 
 def test_tiny_experiment_end_to_end(tmp_path):
-    settings = Settings(transitions=1200, held_out=150, idm_steps=5, idm_batch=16, predictor_steps=40,
-                        predictor_batch=32, evals=2, seeds=(1,))
+    settings = Settings(
+        transitions=1200,
+        held_out=150,
+        idm_steps=5,
+        idm_batch=16,
+        predictor_steps=40,
+        predictor_batch=32,
+        evals=2,
+        seeds=(1,),
+    )
     variants = (VARIANTS[0], VARIANTS[3], VARIANTS[-1])  # rnd, part-rnd n=1, oracle
-    result = run_novelty("maze", "SpriteMaze", settings, tmp_path, variants=variants, progress=False,
-                         log=lambda _: None)
+    result = run_novelty(
+        "maze", "SpriteMaze", settings, tmp_path, variants=variants, progress=False, log=lambda _: None
+    )
     for name in ("novelty.json", "novelty.md", "novelty.png"):
         assert (tmp_path / name).stat().st_size > 0
     saved = json.loads((tmp_path / "novelty.json").read_text())
@@ -94,12 +116,15 @@ def test_tiny_experiment_end_to_end(tmp_path):
     assert by_name["oracle"]["auc"] > 0.65 and by_name["oracle"]["auc"] > by_name["rnd"]["auc"]
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["novelty", "--num-seeds", "0"], "--num-seeds"),
-    (["novelty", "--predictor-steps", "0"], "--predictor-steps"),
-    (["novelty", "--source", "atari", "--game", "Pong"], "Pong"),
-    (["novelty", "--source", "atari", "--game", "NoSuchGame"], "NoSuchGame"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["novelty", "--num-seeds", "0"], "--num-seeds"),
+        (["novelty", "--predictor-steps", "0"], "--predictor-steps"),
+        (["novelty", "--source", "atari", "--game", "Pong"], "Pong"),
+        (["novelty", "--source", "atari", "--game", "NoSuchGame"], "NoSuchGame"),
+    ],
+)
 def test_novelty_bad_input_is_one_line(argv, message, capsys, tmp_path):
     assert main(argv + ["--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip()
@@ -109,7 +134,7 @@ def test_novelty_bad_input_is_one_line(argv, message, capsys, tmp_path):
 
 @pytest.mark.ale
 def test_atari_transitions_carry_ram_positions():
-    from partaware.novelty import collect_atari
+    from partaware.studies.novelty import collect_atari
 
     data, num_actions = collect_atari("Seaquest", seed=1, num=120, idm_input="gray84", num_envs=4)
     assert num_actions == 18

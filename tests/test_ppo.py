@@ -4,7 +4,7 @@ import copy
 
 import torch
 
-from partaware.ppo import ppo_step
+from partaware.agent.ppo import ppo_step
 from partaware.train import Trainer
 
 

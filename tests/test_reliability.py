@@ -19,10 +19,33 @@ from partaware.cli import main
 from partaware.train import NonFiniteError, Trainer
 
 TIMING = {"sps", "rollout_sps"}  # wall-clock fields: the only ones allowed to differ
-RUN = ["--game", "SpriteMaze", "--bonus", "rnd", "--num-envs", "4", "--num-steps", "16",
-       "--num-minibatches", "2", "--update-epochs", "2", "--obs-norm-init-iters", "1",
-       "--max-episode-steps", "40", "--checkpoint-every", "1", "--keep-checkpoints", "2",
-       "--torch-threads", "1", "--no-progress", "--seed", "0"]
+RUN = [
+    "--game",
+    "SpriteMaze",
+    "--bonus",
+    "rnd",
+    "--num-envs",
+    "4",
+    "--num-steps",
+    "16",
+    "--num-minibatches",
+    "2",
+    "--update-epochs",
+    "2",
+    "--obs-norm-init-iters",
+    "1",
+    "--max-episode-steps",
+    "40",
+    "--checkpoint-every",
+    "1",
+    "--keep-checkpoints",
+    "2",
+    "--torch-threads",
+    "1",
+    "--no-progress",
+    "--seed",
+    "0",
+]
 
 
 def _cli(*args: str) -> list[str]:
@@ -36,8 +59,10 @@ def _metrics(run: Path) -> list[dict]:
 
 def _final_weights(run: Path) -> dict[str, torch.Tensor]:
     state = load_file(checkpoint_paths(run)[-1])
-    return {**{f"policy.{k}": v for k, v in state["policy"].items()},
-            **{f"predictor.{k}": v for k, v in state["bonus"]["predictor"].items()}}
+    return {
+        **{f"policy.{k}": v for k, v in state["policy"].items()},
+        **{f"predictor.{k}": v for k, v in state["bonus"]["predictor"].items()},
+    }
 
 
 @pytest.mark.slow
@@ -79,8 +104,12 @@ def test_ten_sigkills_at_random_moments_end_identical_to_the_uninterrupted_run(t
 
 def test_sigterm_checkpoints_and_exits_cleanly_then_resumes(tmp_path):
     run = tmp_path / "run"
-    proc = subprocess.Popen(_cli("train", *RUN, "--total-steps", str(4 * 16 * 500), "--run-dir", str(run)),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        _cli("train", *RUN, "--total-steps", str(4 * 16 * 500), "--run-dir", str(run)),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 120
     while not checkpoint_paths(run) and time.monotonic() < deadline:
         time.sleep(0.1)
@@ -91,8 +120,11 @@ def test_sigterm_checkpoints_and_exits_cleanly_then_resumes(tmp_path):
     state = load_file(checkpoint_paths(run)[-1])
     rows = _metrics(run)
     assert state["iteration"] == rows[-1]["iteration"] and state["iteration"] < 500
-    code = subprocess.run(_cli("train", "--resume", str(run), "--total-steps", str(4 * 16 * (state["iteration"] + 1))),
-                          capture_output=True, text=True)
+    code = subprocess.run(
+        _cli("train", "--resume", str(run), "--total-steps", str(4 * 16 * (state["iteration"] + 1))),
+        capture_output=True,
+        text=True,
+    )
     assert code.returncode == 0, code.stderr
     assert [r["iteration"] for r in _metrics(run)] == list(range(1, state["iteration"] + 2))
 

@@ -2,8 +2,8 @@
 
 import torch
 
+from partaware.agent.storage import Rollout
 from partaware.bonus.registry import make_bonus
-from partaware.storage import Rollout
 
 
 def _rollout(T=8, N=4, seed=0):

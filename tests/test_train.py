@@ -27,10 +27,12 @@ def test_nonzero_bonus_changes_advantages_and_int_coef_zero_is_plain_ppo(tiny_cf
     a = tr.compute_batch().advantages.clone()
     tr.rollout.int_rewards.mul_(10)
     torch.testing.assert_close(a, tr.compute_batch().advantages)
-    from partaware.advantages import gae
+    from partaware.agent.advantages import gae
+
     _, v_ext, _ = tr.policy(tr.obs)
-    ext_adv, _ = gae(tr.rollout.ext_rewards, tr.rollout.ext_values, v_ext, tr.rollout.dones,
-                     tr.cfg.gamma, tr.cfg.gae_lambda)
+    ext_adv, _ = gae(
+        tr.rollout.ext_rewards, tr.rollout.ext_values, v_ext, tr.rollout.dones, tr.cfg.gamma, tr.cfg.gae_lambda
+    )
     torch.testing.assert_close(a, (tr.cfg.ext_coef * ext_adv).flatten())
 
 
@@ -67,8 +69,17 @@ def test_run_directory_contents(tiny_cfg, fake_env_cls):
     rows = [json.loads(l) for l in open(d / "metrics.jsonl")]
     assert [r["iteration"] for r in rows] == [1, 2, 3]
     assert rows[-1]["global_step"] == cfg.total_steps
-    for key in ("sps", "loss/pg_loss", "loss/ext_v_loss", "loss/int_v_loss", "loss/entropy",
-                "loss/rnd_loss", "bonus/raw_mean", "bonus/scaled_mean", "return_mean_100"):
+    for key in (
+        "sps",
+        "loss/pg_loss",
+        "loss/ext_v_loss",
+        "loss/int_v_loss",
+        "loss/entropy",
+        "loss/rnd_loss",
+        "bonus/raw_mean",
+        "bonus/scaled_mean",
+        "return_mean_100",
+    ):
         assert key in rows[-1], key
     saved = json.loads((d / "config.json").read_text())
     assert saved["gamma"] == 0.99 and saved["ent_coef"] == 0.01 and saved["preset"] == "dense"

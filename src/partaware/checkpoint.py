@@ -18,24 +18,24 @@ from typing import Any
 
 import torch
 
+from .errors import CheckpointError, UntrustedCheckpointError
+from .fileio import fsync_dir, write_text_atomic
+
+__all__ = [
+    "CheckpointError",
+    "UntrustedCheckpointError",
+    "write_text_atomic",
+    "checkpoint_paths",
+    "save_checkpoint",
+    "load_file",
+    "load_latest",
+    "load_any",
+    "pack_numpy",
+    "unpack_numpy",
+]
+
 CKPT_DIR = "checkpoints"
 _NAME = re.compile(r"^ckpt-(\d{8})\.pt$")
-
-
-class CheckpointError(RuntimeError):
-    """No usable checkpoint, or one that does not belong to this run."""
-
-
-class UntrustedCheckpointError(CheckpointError):
-    """A file holding objects other than tensors and plain values: refused, never loaded."""
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def pack_numpy(obj: Any) -> Any:
@@ -64,17 +64,6 @@ def unpack_numpy(obj: Any) -> Any:
     return obj
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write a small text file so that a crash leaves either the old or the new content."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
 def checkpoint_paths(run_dir: Path) -> list[Path]:
     """Checkpoints of a run, oldest first."""
     folder = Path(run_dir) / CKPT_DIR
@@ -93,7 +82,7 @@ def save_checkpoint(run_dir: Path, iteration: int, state: dict[str, Any], keep: 
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, final)
-    _fsync_dir(folder)
+    fsync_dir(folder)
     for old in checkpoint_paths(run_dir)[:-keep]:
         old.unlink(missing_ok=True)
     return final
@@ -104,8 +93,10 @@ def load_file(path: Path, map_location: str | torch.device = "cpu") -> dict[str,
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as exc:
-        raise UntrustedCheckpointError(f"{path}: refused, it holds objects other than tensors and plain values "
-                              f"(weights_only load): {str(exc).splitlines()[0]}") from None
+        raise UntrustedCheckpointError(
+            f"{path}: refused, it holds objects other than tensors and plain values "
+            f"(weights_only load): {str(exc).splitlines()[0]}"
+        ) from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
         raise CheckpointError(f"{path}: unreadable (truncated or corrupt): {str(exc).splitlines()[0]}") from None
     if not isinstance(state, dict) or "format" not in state:

@@ -15,9 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-
-class ConfigError(ValueError):
-    """A user-facing configuration error; the CLI prints its message on one line and exits 2."""
+from .errors import ConfigError
+from .games import is_sparse, short_name
 
 
 def _f(default: Any, help: str, **kw: Any) -> Any:
@@ -30,10 +29,20 @@ PRESETS: dict[str, dict[str, float]] = {
     "dense": {"gamma": 0.99, "int_gamma": 0.99, "ent_coef": 0.01},
     "sparse": {"gamma": 0.999, "int_gamma": 0.99, "ent_coef": 0.001},
 }
-SPARSE_GAMES = ("Solaris", "MontezumaRevenge")
 
 #: cells of the attention IDM's 7x7 map (bonus/attention.py); n of Eq. 13 cannot exceed it
 ATTENTION_CELLS = 49
+
+#: flags that may be changed when resuming a run (they do not change what the agent learns)
+RESUME_OVERRIDES = (
+    "total_steps",
+    "device",
+    "progress",
+    "torch_threads",
+    "env_threads",
+    "checkpoint_every",
+    "keep_checkpoints",
+)
 
 BONUS_CHOICES = ("none", "rnd", "part-rnd", "soft-rnd", "feature-rnd", "fixed-feature-rnd")
 
@@ -43,14 +52,20 @@ class TrainConfig:
     """Everything a training run needs. Names follow CleanRL where a reader will compare."""
 
     # --- experiment -------------------------------------------------------------------------
-    game: str = _f("Seaquest", "ALE game: a short name (Seaquest, Qbert, Zaxxon, Hero, Solaris, "
-                   "MontezumaRevenge), any ALE/<Name>-v5 id, or SpriteMaze (synthetic, CPU-fast)")
+    game: str = _f(
+        "Seaquest",
+        "ALE game: a short name (Seaquest, Qbert, Zaxxon, Hero, Solaris, "
+        "MontezumaRevenge), any ALE/<Name>-v5 id, or SpriteMaze (synthetic, CPU-fast)",
+    )
     bonus: str = _f("rnd", "exploration bonus", choices=BONUS_CHOICES)
     seed: int = _f(1, "seed for Python, NumPy, torch and the environments")
     total_steps: int = _f(50_000_000, "agent steps summed over all envs (one agent step = 4 frames)")
     run_dir: str | None = _f(None, "run directory (default: runs/<game>-<bonus>-s<seed>)")
-    preset: str = _f("auto", "hyperparameter family of Section V-E; auto picks sparse for Solaris "
-                     "and MontezumaRevenge, dense otherwise", choices=("auto", "dense", "sparse"))
+    preset: str = _f(
+        "auto",
+        "hyperparameter family of Section V-E; auto picks sparse for Solaris and MontezumaRevenge, dense otherwise",
+        choices=("auto", "dense", "sparse"),
+    )
 
     # --- environment (protocol.md, Section V-E) -----------------------------------------------
     num_envs: int = _f(128, "parallel environments")
@@ -59,9 +74,13 @@ class TrainConfig:
     max_episode_steps: int = _f(4500, "episode cap in agent steps (4500 = 18,000 frames, as reference RND)")
     env_threads: int = _f(0, "ALE emulator threads (0 = one per core)")
     maze_size: int = _f(7, "SpriteMaze only: cells per side of the maze (2..16; the goal is the far corner)")
-    env_backend: str = _f("vector", "ALE backend: vector (ale-py's C++ AtariVectorEnv, fastest) or ram (one "
-                          "ALE per env in Python, reads RAM so the run logs the agent's position coverage "
-                          "and rooms; Seaquest, MontezumaRevenge and Hero, see atari_ram.py)", choices=("vector", "ram"))
+    env_backend: str = _f(
+        "vector",
+        "ALE backend: vector (ale-py's C++ AtariVectorEnv, fastest) or ram (one "
+        "ALE per env in Python, reads RAM so the run logs the agent's position coverage "
+        "and rooms; Seaquest, MontezumaRevenge and Hero, see envs/ram_positions.py)",
+        choices=("vector", "ram"),
+    )
 
     # --- PPO ----------------------------------------------------------------------------------
     num_steps: int = _f(128, "rollout length per environment")
@@ -85,22 +104,34 @@ class TrainConfig:
     # --- bonus (RND, Section V-C) -------------------------------------------------------------
     bonus_lr: float = _f(1e-4, "Adam learning rate of the RND predictor")
     update_proportion: float = _f(0.25, "share of each minibatch the RND predictor trains on")
-    obs_norm_init_iters: int = _f(50, "random-agent rollouts (of num_steps per env) that initialise "
-                                  "the observation normaliser before learning (reference: 50)")
-    reset_after_obs_init: bool = _f(False, "reset the envs after the random-agent phase, so the learner's "
-                                    "episodes start from the game's start like a run without that phase (for "
-                                    "comparisons of coverage with --bonus none; reference RND continues them)")
+    obs_norm_init_iters: int = _f(
+        50,
+        "random-agent rollouts (of num_steps per env) that initialise "
+        "the observation normaliser before learning (reference: 50)",
+    )
+    reset_after_obs_init: bool = _f(
+        False,
+        "reset the envs after the random-agent phase, so the learner's "
+        "episodes start from the game's start like a run without that phase (for "
+        "comparisons of coverage with --bonus none; reference RND continues them)",
+    )
     obs_clip: float = _f(5.0, "normalised observations are clipped to [-obs_clip, obs_clip]")
 
     # --- part-aware bonus (Section IV) --------------------------------------------------------
     code_n: int = _f(1, "n of Eq. 13: cells of the attention map set to 1 in the code z")
     idm_lr: float = _f(1e-3, "Adam learning rate of the attention inverse-dynamics model")
-    idm_update_proportion: float = _f(0.25, "share of each minibatch the IDM trains on (our choice, like "
-                                      "RND's update_proportion; the IDM costs ~2 RND predictors per sample)")
+    idm_update_proportion: float = _f(
+        0.25,
+        "share of each minibatch the IDM trains on (our choice, like "
+        "RND's update_proportion; the IDM costs ~2 RND predictors per sample)",
+    )
     idm_input: str = _f("rgb160", "input of the IDM", choices=("rgb160", "gray84"))
-    code_fusion: str = _f("channel", "how z enters RND: channel = upsampled to 84x84 as a second "
-                          "input channel; concat = per-cell, joined to the conv features",
-                          choices=("channel", "concat"))
+    code_fusion: str = _f(
+        "channel",
+        "how z enters RND: channel = upsampled to 84x84 as a second "
+        "input channel; concat = per-cell, joined to the conv features",
+        choices=("channel", "concat"),
+    )
     fixed_encoder: str | None = _f(None, "pretrained IDM checkpoint for fixed-feature-rnd")
 
     # --- system -------------------------------------------------------------------------------
@@ -115,7 +146,7 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - known
         if unknown:
@@ -137,8 +168,8 @@ class TrainConfig:
 
 
 def preset_for(game: str) -> str:
-    short = game.removeprefix("ALE/").split("-")[0]
-    return "sparse" if short in SPARSE_GAMES else "dense"
+    """The Section V-E family of a game, from its canonical identity (any accepted spelling)."""
+    return "sparse" if is_sparse(game) else "dense"
 
 
 def resolve(cfg: TrainConfig) -> TrainConfig:
@@ -147,8 +178,7 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
     values = {k: v for k, v in PRESETS[preset].items() if getattr(cfg, k) is None}
     out = dataclasses.replace(cfg, preset=preset, **values)
     if out.run_dir is None:
-        short = out.game.removeprefix("ALE/").split("-")[0]
-        out = dataclasses.replace(out, run_dir=str(Path("runs") / f"{short}-{out.bonus}-s{out.seed}"))
+        out = dataclasses.replace(out, run_dir=str(Path("runs") / f"{short_name(out.game)}-{out.bonus}-s{out.seed}"))
     return out
 
 
@@ -159,13 +189,24 @@ def validate(cfg: TrainConfig) -> None:
         if not ok:
             raise ConfigError(msg)
 
-    for name in ("num_envs", "num_steps", "update_epochs", "num_minibatches", "total_steps",
-                 "frame_skip", "max_episode_steps", "checkpoint_every", "keep_checkpoints"):
+    for name in (
+        "num_envs",
+        "num_steps",
+        "update_epochs",
+        "num_minibatches",
+        "total_steps",
+        "frame_skip",
+        "max_episode_steps",
+        "checkpoint_every",
+        "keep_checkpoints",
+    ):
         need(getattr(cfg, name) >= 1, f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
     need(cfg.obs_norm_init_iters >= 0, "--obs-norm-init-iters must be >= 0")
-    need(cfg.batch_size % cfg.num_minibatches == 0,
-         f"num_envs*num_steps = {cfg.batch_size} does not divide into {cfg.num_minibatches} minibatches; "
-         "change --num-minibatches, --num-envs or --num-steps")
+    need(
+        cfg.batch_size % cfg.num_minibatches == 0,
+        f"num_envs*num_steps = {cfg.batch_size} does not divide into {cfg.num_minibatches} minibatches; "
+        "change --num-minibatches, --num-envs or --num-steps",
+    )
     for name in ("learning_rate", "bonus_lr", "idm_lr"):
         value = getattr(cfg, name)
         need(math.isfinite(value) and value > 0, f"--{name.replace('_', '-')} must be > 0, got {value}")
@@ -181,18 +222,25 @@ def validate(cfg: TrainConfig) -> None:
     need(cfg.max_grad_norm >= 0, "--max-grad-norm must be >= 0")
     need(cfg.obs_clip > 0, "--obs-clip must be > 0")
     need(cfg.code_n >= 1, f"--code-n must be >= 1, got {cfg.code_n}")
-    need(cfg.code_n <= ATTENTION_CELLS,
-         f"--code-n {cfg.code_n} is larger than the {ATTENTION_CELLS} cells of the 7x7 attention map")
+    need(
+        cfg.code_n <= ATTENTION_CELLS,
+        f"--code-n {cfg.code_n} is larger than the {ATTENTION_CELLS} cells of the 7x7 attention map",
+    )
     need(cfg.bonus in BONUS_CHOICES, f"unknown bonus {cfg.bonus!r}; choose from {', '.join(BONUS_CHOICES)}")
     need(cfg.torch_threads >= 0 and cfg.env_threads >= 0, "thread counts must be >= 0")
-    need(2 <= cfg.maze_size <= 16, f"--maze-size must be between 2 and 16 (a 3-pixel sprite must fit in a cell "
-         f"of 84 // maze_size pixels), got {cfg.maze_size}")
-    need(cfg.bonus != "fixed-feature-rnd" or cfg.fixed_encoder is not None,
-         "--bonus fixed-feature-rnd needs --fixed-encoder PATH (see `partaware pretrain-idm --help`)")
+    need(
+        2 <= cfg.maze_size <= 16,
+        f"--maze-size must be between 2 and 16 (a 3-pixel sprite must fit in a cell "
+        f"of 84 // maze_size pixels), got {cfg.maze_size}",
+    )
+    need(
+        cfg.bonus != "fixed-feature-rnd" or cfg.fixed_encoder is not None,
+        "--bonus fixed-feature-rnd needs --fixed-encoder PATH (see `partaware pretrain-idm --help`)",
+    )
 
 
 def save_json(cfg: TrainConfig, path: Path) -> None:
-    from .checkpoint import write_text_atomic
+    from .fileio import write_text_atomic
 
     write_text_atomic(path, json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + "\n")
 

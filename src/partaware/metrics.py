@@ -211,8 +211,12 @@ class Coverage:
         return out
 
     def state_dict(self) -> dict[str, Any]:
-        return {"cell_size": self.cell_size, "has_rooms": self.has_rooms,
-                "cells": sorted(self.cells), "rooms": sorted(self.rooms)}
+        return {
+            "cell_size": self.cell_size,
+            "has_rooms": self.has_rooms,
+            "cells": sorted(self.cells),
+            "rooms": sorted(self.rooms),
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.cell_size, self.has_rooms = float(state["cell_size"]), bool(state["has_rooms"])

@@ -27,17 +27,18 @@ import numpy as np
 import torch
 
 from . import __version__
-from .advantages import gae
+from .agent.advantages import gae
+from .agent.networks import PolicyNet, use_channels_last
+from .agent.normalize import IntrinsicRewardScaler
+from .agent.ppo import act, ppo_step
+from .agent.storage import Batch, Rollout, minibatches
 from .bonus.registry import make_bonus, needs_rgb
-from .checkpoint import (CheckpointError, checkpoint_paths, load_latest, pack_numpy, save_checkpoint, unpack_numpy,
-                         write_text_atomic)
+from .checkpoint import checkpoint_paths, load_latest, pack_numpy, save_checkpoint, unpack_numpy
 from .config import TrainConfig, save_json
 from .envs import VecEnv, make_env
+from .errors import CheckpointError, NonFiniteError
+from .fileio import write_text_atomic
 from .metrics import Coverage, EpisodeTracker, RunLogger
-from .networks import PolicyNet, use_channels_last
-from .normalize import IntrinsicRewardScaler
-from .ppo import NonFiniteError, act, ppo_step
-from .storage import Batch, Rollout, minibatches
 
 CHECKPOINT_FORMAT = 1
 
@@ -58,17 +59,31 @@ def library_versions() -> dict[str, str]:
     import ale_py
     import gymnasium
 
-    return {"partaware": __version__, "python": platform.python_version(), "torch": torch.__version__,
-            "numpy": np.__version__, "gymnasium": gymnasium.__version__, "ale_py": ale_py.__version__,
-            "platform": platform.platform()}
+    return {
+        "partaware": __version__,
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "gymnasium": gymnasium.__version__,
+        "ale_py": ale_py.__version__,
+        "platform": platform.platform(),
+    }
 
 
 def rng_state() -> dict[str, Any]:
     name, key, pos, has_gauss, cached = np.random.get_state()
     # NumPy's key array is stored as a tensor so the checkpoint loads with weights_only=True.
-    state = {"python": random.getstate(), "torch": torch.get_rng_state(),
-             "numpy": {"name": name, "key": torch.from_numpy(key.astype(np.int64)), "pos": int(pos),
-                       "has_gauss": int(has_gauss), "cached_gaussian": float(cached)}}
+    state = {
+        "python": random.getstate(),
+        "torch": torch.get_rng_state(),
+        "numpy": {
+            "name": name,
+            "key": torch.from_numpy(key.astype(np.int64)),
+            "pos": int(pos),
+            "has_gauss": int(has_gauss),
+            "cached_gaussian": float(cached),
+        },
+    }
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
@@ -77,8 +92,9 @@ def rng_state() -> dict[str, Any]:
 def set_rng_state(state: dict[str, Any]) -> None:
     random.setstate(state["python"])
     npy = state["numpy"]
-    np.random.set_state((npy["name"], npy["key"].numpy().astype(np.uint32), npy["pos"], npy["has_gauss"],
-                         npy["cached_gaussian"]))
+    np.random.set_state(
+        (npy["name"], npy["key"].numpy().astype(np.uint32), npy["pos"], npy["has_gauss"], npy["cached_gaussian"])
+    )
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
@@ -91,7 +107,7 @@ class _StopRequest:
         self.signal: int | None = None
         self._previous: dict[int, Any] = {}
 
-    def __enter__(self) -> "_StopRequest":
+    def __enter__(self) -> _StopRequest:
         for sig in (signal.SIGTERM, signal.SIGINT):
             try:
                 self._previous[sig] = signal.signal(sig, self._handle)
@@ -144,15 +160,21 @@ class Trainer:
             resume_state, path = load_latest(self.run_dir, map_location=self.device)
             self._check_compatible(resume_state, path)
         elif resume:  # killed before its first checkpoint: nothing to keep, start it again
-            print(f"partaware: warning: no checkpoint in {self.run_dir} yet; starting the run from the beginning",
-                  file=sys.stderr)
+            print(
+                f"partaware: warning: no checkpoint in {self.run_dir} yet; starting the run from the beginning",
+                file=sys.stderr,
+            )
         if resume_state is None:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             save_json(cfg, self.run_dir / "config.json")
             write_text_atomic(self.run_dir / "env.json", json.dumps(self.env.settings(), indent=2, default=str) + "\n")
             write_text_atomic(self.run_dir / "versions.json", json.dumps(library_versions(), indent=2) + "\n")
-        self.logger = RunLogger(self.run_dir, resume=None if resume_state is None else
-                                {"rows": resume_state["logger"], "global_step": resume_state["global_step"]})
+        self.logger = RunLogger(
+            self.run_dir,
+            resume=None
+            if resume_state is None
+            else {"rows": resume_state["logger"], "global_step": resume_state["global_step"]},
+        )
         if resume_state is not None:
             self.load_state_dict(resume_state)
         else:
@@ -170,13 +192,16 @@ class Trainer:
         mine = self.identity()
         for key, value in mine.items():
             if saved.get(key) != value:
-                raise CheckpointError(f"{path} was written for {key}={saved.get(key)!r}, "
-                                      f"this run has {key}={value!r}")
+                raise CheckpointError(f"{path} was written for {key}={saved.get(key)!r}, this run has {key}={value!r}")
 
     def identity(self) -> dict[str, Any]:
         """What a checkpoint must agree with to be resumed here."""
-        return {"game": self.cfg.game, "bonus": self.cfg.bonus, "num_actions": self.num_actions,
-                "num_envs": self.cfg.num_envs}
+        return {
+            "game": self.cfg.game,
+            "bonus": self.cfg.bonus,
+            "num_actions": self.num_actions,
+            "num_envs": self.cfg.num_envs,
+        }
 
     # -- 0. observation statistics from a random agent (Section V-E) ----------------------------
     def init_observation_stats(self) -> None:
@@ -198,12 +223,14 @@ class Trainer:
         # ~4,096 frames per merge, ~1,024 with RGB frames (79 MB of them instead of 315 MB).
         block = max(1, (1024 if self.with_rgb else 4096) // cfg.num_envs)
         frames = torch.empty((block, cfg.num_envs, 1, 84, 84), dtype=torch.uint8, device=self.device)
-        rgb = (torch.empty((block, cfg.num_envs, 3, 160, 160), dtype=torch.uint8, device=self.device)
-               if self.with_rgb else None)
+        rgb = (
+            torch.empty((block, cfg.num_envs, 3, 160, 160), dtype=torch.uint8, device=self.device)
+            if self.with_rgb
+            else None
+        )
         filled = 0
         obs = None
-        for step in self._progress(range(steps), "obs-norm init (random agent)", unit="step",
-                                   unit_scale=cfg.num_envs):
+        for step in self._progress(range(steps), "obs-norm init (random agent)", unit="step", unit_scale=cfg.num_envs):
             obs, reward, terminated, truncated, _ = self.env.step(rng.integers(0, self.num_actions, cfg.num_envs))
             self.episodes.step(reward, np.logical_or(terminated, truncated))
             frames[filled] = self._to_device(obs[:, -1:])
@@ -211,8 +238,9 @@ class Trainer:
                 rgb[filled] = self._rgb()
             filled += 1
             if filled == block or step == steps - 1:
-                self.bonus.init_stats(frames[:filled].flatten(0, 1),
-                                      None if rgb is None else rgb[:filled].flatten(0, 1))
+                self.bonus.init_stats(
+                    frames[:filled].flatten(0, 1), None if rgb is None else rgb[:filled].flatten(0, 1)
+                )
                 filled = 0
         self.episodes.forget_finished()
         if cfg.reset_after_obs_init:
@@ -269,9 +297,14 @@ class Trainer:
         advantages = cfg.ext_coef * ext_adv + cfg.int_coef * int_adv
         T, N = ro.num_steps, ro.num_envs
         return Batch(
-            obs=ro.obs[:-1].flatten(0, 1), actions=ro.actions.flatten(), logprobs=ro.logprobs.flatten(),
-            advantages=advantages.flatten(), ext_returns=ext_ret.flatten(), int_returns=int_ret.flatten(),
-            ext_values=ro.ext_values.flatten(), int_values=ro.int_values.flatten(),
+            obs=ro.obs[:-1].flatten(0, 1),
+            actions=ro.actions.flatten(),
+            logprobs=ro.logprobs.flatten(),
+            advantages=advantages.flatten(),
+            ext_returns=ext_ret.flatten(),
+            int_returns=int_ret.flatten(),
+            ext_values=ro.ext_values.flatten(),
+            int_values=ro.int_values.flatten(),
             index=torch.arange(T * N, device=self.device),
         )
 
@@ -292,8 +325,7 @@ class Trainer:
                 for key, value in terms.items():
                     value = float(value)
                     if not np.isfinite(value):
-                        raise NonFiniteError(f"{key} is {value} at step {self.global_step} "
-                                             f"(update {self.iteration})")
+                        raise NonFiniteError(f"{key} is {value} at step {self.global_step} (update {self.iteration})")
                     sums[key] = sums.get(key, 0.0) + value
                     counts[key] = counts.get(key, 0) + 1
                 approx_kl = float(terms["approx_kl"])
@@ -312,8 +344,13 @@ class Trainer:
         if cfg.progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=cfg.num_iterations * cfg.batch_size, initial=self.global_step, unit="step",
-                       dynamic_ncols=True, desc=f"{cfg.game} {cfg.bonus}")
+            bar = tqdm(
+                total=cfg.num_iterations * cfg.batch_size,
+                initial=self.global_step,
+                unit="step",
+                dynamic_ncols=True,
+                desc=f"{cfg.game} {cfg.bonus}",
+            )
         try:
             with _StopRequest() as stop:
                 while self.iteration < cfg.num_iterations:
@@ -341,8 +378,11 @@ class Trainer:
                         self.save()
                     if stop.signal is not None:
                         self.save()
-                        print(f"partaware: stopped by signal {stop.signal} at step {self.global_step}; "
-                              f"resume with: partaware train --resume {self.run_dir}", file=sys.stderr)
+                        print(
+                            f"partaware: stopped by signal {stop.signal} at step {self.global_step}; "
+                            f"resume with: partaware train --resume {self.run_dir}",
+                            file=sys.stderr,
+                        )
                         break
         except NonFiniteError:
             self.save(debug=True)
@@ -353,23 +393,35 @@ class Trainer:
             self.logger.close()
         return last_row
 
-    def _record(self, finished: list[dict[str, Any]], raw_bonus: torch.Tensor, losses: dict[str, float],
-                elapsed: float, rollout_time: float) -> dict[str, Any]:
+    def _record(
+        self,
+        finished: list[dict[str, Any]],
+        raw_bonus: torch.Tensor,
+        losses: dict[str, float],
+        elapsed: float,
+        rollout_time: float,
+    ) -> dict[str, Any]:
         for episode in finished:
             self.logger.log_episode(episode)
         scaled = self.rollout.int_rewards
         row: dict[str, Any] = {
-            "global_step": self.global_step, "iteration": self.iteration,
-            "sps": self.cfg.batch_size / elapsed, "rollout_sps": self.cfg.batch_size / rollout_time,
+            "global_step": self.global_step,
+            "iteration": self.iteration,
+            "sps": self.cfg.batch_size / elapsed,
+            "rollout_sps": self.cfg.batch_size / rollout_time,
             "episodes": len(finished),
             "episode_return_mean": float(np.mean([e["return"] for e in finished])) if finished else None,
             "episode_length_mean": float(np.mean([e["length"] for e in finished])) if finished else None,
             "return_mean_100": self.episodes.mean_recent if self.episodes.recent else None,
-            "bonus/raw_mean": raw_bonus.mean().item(), "bonus/raw_std": raw_bonus.std().item(),
-            "bonus/raw_max": raw_bonus.max().item(), "bonus/scaled_mean": scaled.mean().item(),
+            "bonus/raw_mean": raw_bonus.mean().item(),
+            "bonus/raw_std": raw_bonus.std().item(),
+            "bonus/raw_max": raw_bonus.max().item(),
+            "bonus/scaled_mean": scaled.mean().item(),
             "bonus/scaled_max": scaled.max().item(),
             "ext_reward_mean": self.rollout.ext_rewards.mean().item(),
-            **self.coverage.metrics(), **losses, **self.bonus.diagnostics(self.rollout),
+            **self.coverage.metrics(),
+            **losses,
+            **self.bonus.diagnostics(self.rollout),
         }
         self.logger.log_update(row)
         return row
@@ -379,15 +431,22 @@ class Trainer:
         env_state = pack_numpy(self.env.get_state()) if hasattr(self.env, "get_state") else None
         self.logger.flush()
         return {
-            "format": CHECKPOINT_FORMAT, "identity": self.identity(), "config": self.cfg.to_dict(),
-            "iteration": self.iteration, "global_step": self.global_step,
+            "format": CHECKPOINT_FORMAT,
+            "identity": self.identity(),
+            "config": self.cfg.to_dict(),
+            "iteration": self.iteration,
+            "global_step": self.global_step,
             "stats_initialised": self.stats_initialised,
-            "policy": self.policy.state_dict(), "optimizer": self.optimizer.state_dict(),
-            "bonus": self.bonus.state_dict(), "int_scaler": self.int_scaler.state_dict(),
+            "policy": self.policy.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "bonus": self.bonus.state_dict(),
+            "int_scaler": self.int_scaler.state_dict(),
             "coverage": self.coverage.state_dict(),
             "episodes": self.episodes.state_dict(include_running=env_state is not None),
-            "rng": rng_state(), "logger": self.logger.state(),
-            "env_state": env_state, "obs": self.obs if env_state is not None else None,
+            "rng": rng_state(),
+            "logger": self.logger.state(),
+            "env_state": env_state,
+            "obs": self.obs if env_state is not None else None,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -410,4 +469,3 @@ class Trainer:
     def save(self, debug: bool = False) -> Path:
         keep = self.cfg.keep_checkpoints + (1 if debug else 0)
         return save_checkpoint(self.run_dir, self.iteration, self.state_dict(), keep)
-

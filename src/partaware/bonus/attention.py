@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..networks import as_conv_input
+from ..agent.networks import as_conv_input
 
 IDM_INPUTS = ("rgb160", "gray84")
 

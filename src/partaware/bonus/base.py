@@ -15,12 +15,13 @@ trainer does it once, so every variant is scaled the same way.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from typing import Any
 
 import torch
 
+from ..agent.storage import Rollout
 from ..config import TrainConfig
-from ..storage import Rollout
 
 
 class Bonus(ABC):
@@ -51,6 +52,33 @@ class Bonus(ABC):
         """One optimisation step on the samples ``index`` (flat t*N+n). Returns detached metrics."""
         return {}
 
+    def update_parts(self) -> dict[str, tuple[Callable[[Rollout, torch.Tensor], dict[str, torch.Tensor]], float]]:
+        """The optimisation steps :meth:`update` is made of, by name, each with the share of a minibatch
+        it trains on: ``{"rnd": (predictor_step, 0.25), ...}``. ``step(rollout, index)`` trains on exactly
+        the samples ``index``. For measurements (``partaware bench``); training goes through ``update``."""
+        return {}
+
+    # -- frames outside a rollout (studies: novelty, stability) ------------------------------------
+    # The same networks, statistics and losses as in training, on batches of states that no rollout
+    # produced. ``frames`` is the newest gray frame of s_{t+1}, (B, 1, 84, 84) uint8; ``extra`` the
+    # bonus's extra input for those states (the code z, alpha or f): from :meth:`extra_input`, or any
+    # tensor of the same shape (a study's oracle code).
+    def extra_input(self, idm_frames: torch.Tensor) -> torch.Tensor | None:
+        """The extra input for states whose IDM view is ``idm_frames`` (B, C, H, W) uint8, from the
+        bonus's current IDM; None for a bonus without one."""
+        return None
+
+    def observe_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> None:
+        """Fold the states into the input statistics."""
+
+    def score_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+        """The raw bonus of each state (B,), no gradient."""
+        return torch.zeros(frames.shape[0], device=frames.device)
+
+    def train_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> dict[str, float]:
+        """One optimiser step of the bonus's learner on all of the states; returns its loss."""
+        return {}
+
     def diagnostics(self, rollout: Rollout) -> dict[str, float]:
         """Per-update extras for the logs (after all updates of the rollout)."""
         return {}
@@ -74,3 +102,23 @@ class NoBonus(Bonus):
 
     def score(self, rollout: Rollout) -> torch.Tensor:
         return torch.zeros_like(rollout.ext_rewards)
+
+
+#: name -> bonus class; filled by :func:`register` as the bonus modules are imported
+REGISTRY: dict[str, type[Bonus]] = {"none": NoBonus}
+
+
+def register(name: str) -> Callable[[type[Bonus]], type[Bonus]]:
+    """Class decorator: make a :class:`Bonus` subclass available to ``--bonus name``.
+
+    A user's own bonus registers the same way (``from partaware.bonus.registry import register``) and
+    is then built by the unchanged trainer."""
+
+    def deco(cls: type[Bonus]) -> type[Bonus]:
+        if name in REGISTRY:
+            raise ValueError(f"bonus {name!r} registered twice")
+        cls.name = name
+        REGISTRY[name] = cls
+        return cls
+
+    return deco

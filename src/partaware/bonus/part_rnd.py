@@ -25,12 +25,14 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
-from ..config import ConfigError, TrainConfig
-from ..networks import pass_size, use_channels_last
-from ..normalize import ObsNormalizer
-from ..storage import Rollout
+from ..agent.networks import pass_size, use_channels_last
+from ..agent.normalize import ObsNormalizer
+from ..agent.storage import Rollout
+from ..config import TrainConfig
+from ..errors import ConfigError
 from .attention import AttentionIDM, code_change_fraction, soft_code, top_n_code
-from .registry import register
+from .base import register
+from .pretrained import load_pretrained_idm
 from .rnd import RNDBonus
 
 #: IDM inputs per no-grad forward pass when computing codes, (CPU, GPU) per input (see
@@ -153,6 +155,31 @@ class _IDMBonus(RNDBonus):
         metrics.update(self.idm_step(rollout, index))
         return metrics
 
+    def update_parts(self):
+        parts = super().update_parts()
+        if self.train_idm:
+            parts["idm"] = (self.idm_step, self.cfg.idm_update_proportion)
+        return parts
+
+    # -- frames outside a rollout ------------------------------------------------------------------
+    def extra_input(self, idm_frames: torch.Tensor) -> torch.Tensor:
+        return self.compute_codes(idm_frames)
+
+    def observe_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> None:
+        super().observe_frames(frames)
+        self.code_norm.update(self._need_extra(extra))
+
+    def score_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+        return super().score_frames(frames, self._need_extra(extra))
+
+    def train_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> dict[str, float]:
+        return super().train_frames(frames, self._need_extra(extra))
+
+    def _need_extra(self, extra: torch.Tensor | None) -> torch.Tensor:
+        if extra is None:
+            raise ValueError(f"bonus {self.name} needs its extra input: pass extra_input(idm_frames)")
+        return extra
+
     def idm_step(self, rollout: Rollout, index: torch.Tensor) -> dict[str, torch.Tensor]:
         """One Adam step of the IDM on the transitions ``index`` (flat t*N+n, none crossing an episode
         end): the mean cross-entropy over all of them, its gradient accumulated over chunks of
@@ -162,8 +189,11 @@ class _IDMBonus(RNDBonus):
         total_loss = torch.zeros((), device=self.device)
         total_acc = torch.zeros((), device=self.device)
         for part in index.split(pass_size(self.device, *IDM_TRAIN_CHUNK)):
-            loss, acc = self.idm.loss(self.idm_inputs.states(rollout, part), self.idm_inputs.next_states(rollout, part),
-                                      rollout.actions.flatten()[part])
+            loss, acc = self.idm.loss(
+                self.idm_inputs.states(rollout, part),
+                self.idm_inputs.next_states(rollout, part),
+                rollout.actions.flatten()[part],
+            )
             weight = part.numel() / index.numel()
             (loss * weight).backward()
             total_loss += loss.detach() * weight
@@ -216,9 +246,13 @@ class _IDMBonus(RNDBonus):
         return {**super().modules(), "idm": self.idm}
 
     def state_dict(self) -> dict[str, Any]:
-        return {**super().state_dict(), "idm": self.idm.state_dict(),
-                "idm_optimizer": self.idm_optimizer.state_dict(), "code_norm": self.code_norm.state_dict(),
-                "held_out": self.held_out}
+        return {
+            **super().state_dict(),
+            "idm": self.idm.state_dict(),
+            "idm_optimizer": self.idm_optimizer.state_dict(),
+            "code_norm": self.code_norm.state_dict(),
+            "held_out": self.held_out,
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         super().load_state_dict(state)
@@ -235,8 +269,9 @@ class PartRNDBonus(_IDMBonus):
     def __init__(self, cfg: TrainConfig, num_actions: int, device: torch.device):
         super().__init__(cfg, num_actions, device)
         if not 1 <= cfg.code_n <= self.idm.num_cells:
-            raise ConfigError(f"--code-n {cfg.code_n} must be between 1 and the {self.idm.num_cells} cells "
-                              "of the attention map")
+            raise ConfigError(
+                f"--code-n {cfg.code_n} must be between 1 and the {self.idm.num_cells} cells of the attention map"
+            )
 
     def make_code(self, idm_obs: torch.Tensor) -> torch.Tensor:
         return top_n_code(self.idm.attention_map(idm_obs), self.cfg.code_n).unsqueeze(1)
@@ -256,7 +291,9 @@ class FeatureRNDBonus(_IDMBonus):
     to the conv features; the paper reports this hurts because f keeps moving."""
 
     def code_shape(self, cfg: TrainConfig) -> tuple[int, ...]:
-        return tuple(self.idm.encode(torch.zeros(1, *self.idm.input_shape, device=next(self.idm.parameters()).device)).shape[1:])
+        return tuple(
+            self.idm.encode(torch.zeros(1, *self.idm.input_shape, device=next(self.idm.parameters()).device)).shape[1:]
+        )
 
     def fusion(self, cfg: TrainConfig) -> str:
         return "concat"
@@ -273,8 +310,6 @@ class FixedFeatureRNDBonus(FeatureRNDBonus):
 
     def __init__(self, cfg: TrainConfig, num_actions: int, device: torch.device):
         super().__init__(cfg, num_actions, device)
-        from ..pretrain import load_pretrained_idm
-
         load_pretrained_idm(self.idm, cfg.fixed_encoder, num_actions)
         self.idm.requires_grad_(False)
         self.idm.eval()

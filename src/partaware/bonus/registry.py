@@ -1,48 +1,36 @@
-"""Bonus registry: the trainer builds a bonus by name and never imports a concrete one."""
+"""Bonus registry: the trainer builds a bonus by name and never imports a concrete one.
+
+Importing this module imports the built-in bonuses, whose ``@register`` decorators fill
+:data:`~partaware.bonus.base.REGISTRY`; the registry itself uses nothing of theirs but the classes'
+own declarations (:meth:`Bonus.uses_rgb`, :attr:`Bonus.needs_input_stats`).
+"""
 
 from __future__ import annotations
-
-from collections.abc import Callable
 
 import torch
 
 from ..config import TrainConfig
-from .base import Bonus, NoBonus
+from ..errors import ConfigError
+from . import part_rnd, rnd  # noqa: F401  (registers the built-in bonuses)
+from .base import REGISTRY, Bonus, register
 
-_REGISTRY: dict[str, Callable[..., Bonus]] = {}
-
-
-def register(name: str) -> Callable[[type[Bonus]], type[Bonus]]:
-    def deco(cls: type[Bonus]) -> type[Bonus]:
-        if name in _REGISTRY:
-            raise ValueError(f"bonus {name!r} registered twice")
-        cls.name = name
-        _REGISTRY[name] = cls
-        return cls
-
-    return deco
-
-
-def _load_builtin() -> None:
-    # Importing the modules runs their @register decorators.
-    from . import part_rnd, rnd  # noqa: F401
+__all__ = ["register", "available", "bonus_class", "needs_rgb", "make_bonus"]
 
 
 def available() -> list[str]:
-    _load_builtin()
-    return sorted(_REGISTRY)
+    return sorted(REGISTRY)
+
+
+def bonus_class(name: str) -> type[Bonus]:
+    if name not in REGISTRY:
+        raise ConfigError(f"unknown bonus {name!r}; registered: {', '.join(available())}")
+    return REGISTRY[name]
 
 
 def needs_rgb(cfg: TrainConfig) -> bool:
-    _load_builtin()
-    return _REGISTRY[cfg.bonus].uses_rgb(cfg)
+    """Whether the bonus, so configured, reads RGB frames (the env must then provide them)."""
+    return bonus_class(cfg.bonus).uses_rgb(cfg)
 
 
 def make_bonus(cfg: TrainConfig, num_actions: int, device: torch.device) -> Bonus:
-    _load_builtin()
-    if cfg.bonus not in _REGISTRY:
-        raise KeyError(f"unknown bonus {cfg.bonus!r}; registered: {', '.join(sorted(_REGISTRY))}")
-    return _REGISTRY[cfg.bonus](cfg, num_actions, device)
-
-
-_REGISTRY["none"] = NoBonus
+    return bonus_class(cfg.bonus)(cfg, num_actions, device)

@@ -12,12 +12,11 @@ from typing import Any
 import torch
 from torch import nn
 
+from ..agent.networks import NATURE_FEATURES, as_conv_input, layer_init, nature_convs, pass_size, use_channels_last
+from ..agent.normalize import ObsNormalizer
+from ..agent.storage import Rollout
 from ..config import TrainConfig
-from ..networks import NATURE_FEATURES, as_conv_input, layer_init, nature_convs, pass_size, use_channels_last
-from ..normalize import ObsNormalizer
-from ..storage import Rollout
-from .base import Bonus
-from .registry import register
+from .base import Bonus, register
 
 #: samples per pass, (CPU, GPU), when scoring a whole rollout without gradients and when training
 #: the predictor (gradients accumulated over the chunks: the same step); see networks.pass_size
@@ -39,8 +38,10 @@ class RNDNet(nn.Module):
         width = NATURE_FEATURES + extra_features
         if predictor:
             self.head = nn.Sequential(
-                layer_init(nn.Linear(width, 512)), nn.ReLU(),
-                layer_init(nn.Linear(512, 512)), nn.ReLU(),
+                layer_init(nn.Linear(width, 512)),
+                nn.ReLU(),
+                layer_init(nn.Linear(512, 512)),
+                nn.ReLU(),
                 layer_init(nn.Linear(512, out)),
             )
         else:
@@ -113,17 +114,47 @@ class RNDBonus(Bonus):
         # Train on a random share of the minibatch (update_proportion), on the very frames the bonus
         # scored: s_{t+1}, not s_t (cleanrl's RND script trained on s_t).
         keep = torch.rand(index.shape[0], device=self.device) < self.cfg.update_proportion
-        index = index[keep]
+        return self.predictor_step(rollout, index[keep])
+
+    def predictor_step(self, rollout: Rollout, index: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One Adam step of the predictor on the samples ``index`` of a scored rollout."""
         if index.numel() == 0:
             return {}
+        return {"rnd_loss": self._predictor_step(lambda part: self.inputs(rollout, part), index)}
+
+    def _predictor_step(self, inputs, index: torch.Tensor) -> torch.Tensor:
+        """Mean error over ``index``, its gradient accumulated over passes of TRAIN_CHUNK samples (the
+        same step as one pass), then one optimiser step. ``inputs(part)`` gives the nets' input."""
         self.optimizer.zero_grad(set_to_none=True)
         total = torch.zeros((), device=self.device)
         for part in index.split(pass_size(self.device, *TRAIN_CHUNK)):
-            loss = self.errors(*self.inputs(rollout, part)).mean() * (part.numel() / index.numel())
+            loss = self.errors(*inputs(part)).mean() * (part.numel() / index.numel())
             loss.backward()
             total += loss.detach()
         self.optimizer.step()
-        return {"rnd_loss": total}
+        return total
+
+    def update_parts(self):
+        return {"rnd": (self.predictor_step, self.cfg.update_proportion)}
+
+    # -- frames outside a rollout ------------------------------------------------------------------
+    def observe_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> None:
+        self.obs_norm.update(frames)
+
+    @torch.no_grad()
+    def score_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+        out = [
+            self.errors(*self.net_input(frames[idx], None if extra is None else extra[idx]))
+            for idx in torch.arange(frames.shape[0], device=frames.device).split(pass_size(self.device, *SCORE_CHUNK))
+        ]
+        return torch.cat(out) if out else torch.empty(0, device=self.device)
+
+    def train_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> dict[str, float]:
+        index = torch.arange(frames.shape[0], device=frames.device)
+        loss = self._predictor_step(
+            lambda part: self.net_input(frames[part], None if extra is None else extra[part]), index
+        )
+        return {"rnd_loss": loss.item()}
 
     # -- checkpoint ----------------------------------------------------------------------------
     def modules(self) -> dict[str, nn.Module]:

@@ -18,9 +18,12 @@ def layer_init(layer: nn.Module, gain: float = math.sqrt(2), bias: float = 0.0) 
 def nature_convs(in_channels: int, activation: type[nn.Module] = nn.ReLU) -> nn.Sequential:
     """conv 32 8x8/4, conv 64 4x4/2, conv 64 3x3/1 on 84x84 -> 64x7x7 flattened (3,136 features)."""
     return nn.Sequential(
-        layer_init(nn.Conv2d(in_channels, 32, 8, stride=4)), activation(),
-        layer_init(nn.Conv2d(32, 64, 4, stride=2)), activation(),
-        layer_init(nn.Conv2d(64, 64, 3, stride=1)), activation(),
+        layer_init(nn.Conv2d(in_channels, 32, 8, stride=4)),
+        activation(),
+        layer_init(nn.Conv2d(32, 64, 4, stride=2)),
+        activation(),
+        layer_init(nn.Conv2d(64, 64, 3, stride=1)),
+        activation(),
         nn.Flatten(),
     )
 
@@ -67,12 +70,15 @@ class PolicyNet(nn.Module):
         super().__init__()
         self.trunk = nn.Sequential(
             nature_convs(in_channels),
-            layer_init(nn.Linear(NATURE_FEATURES, 256)), nn.ReLU(),
-            layer_init(nn.Linear(256, 448)), nn.ReLU(),
+            layer_init(nn.Linear(NATURE_FEATURES, 256)),
+            nn.ReLU(),
+            layer_init(nn.Linear(256, 448)),
+            nn.ReLU(),
         )
         self.extra_layer = nn.Sequential(layer_init(nn.Linear(448, 448), gain=0.1), nn.ReLU())
         self.actor = nn.Sequential(
-            layer_init(nn.Linear(448, 448), gain=0.01), nn.ReLU(),
+            layer_init(nn.Linear(448, 448), gain=0.01),
+            nn.ReLU(),
             layer_init(nn.Linear(448, num_actions), gain=0.01),
         )
         self.critic_ext = layer_init(nn.Linear(448, 1), gain=0.01)

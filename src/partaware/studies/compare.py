@@ -27,12 +27,14 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
-from . import stats
-from .config import BONUS_CHOICES, ConfigError, TrainConfig, load_json, resolve, validate
-from .metrics import read_jsonl
+from .. import stats
+from ..config import BONUS_CHOICES, RESUME_OVERRIDES, TrainConfig, load_json, resolve, validate
+from ..errors import ConfigError
+from ..metrics import read_jsonl
 
 DEFAULT_BONUSES = ("none", "rnd", "part-rnd")
 DEFAULT_SEEDS = (1, 2, 3)
@@ -49,59 +51,38 @@ SUMMARY_MD = "summary.md"
 FIGURE = "compare.png"
 LOG_DIR = "logs"
 #: flags of ``train`` that the comparison sets itself (per run) and so may not come in through --train-arg
-_OWN_FLAGS = {"game": "--game", "bonus": "--bonus", "seed": "--seeds", "num_envs": "--num-envs",
-              "total_steps": "--total-steps", "run_dir": "--out"}
+_OWN_FLAGS = {
+    "game": "--game",
+    "bonus": "--bonus",
+    "seed": "--seeds",
+    "num_envs": "--num-envs",
+    "total_steps": "--total-steps",
+    "run_dir": "--out",
+}
 _TAIL_LINES = 25
 
 
-# ---------------------------------------------------------------------------------------------
-# command line
-def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    """Add the ``compare`` subcommand to an argparse subparsers object; returns its parser."""
-    p = subparsers.add_parser(
-        "compare", help="train several bonuses over several seeds on one budget and compare their exploration",
-        description="Run `partaware train` for every (bonus, seed) into OUT/<bonus>-s<seed> (finished runs are "
-        "skipped, unfinished ones resumed), then write OUT/summary.json, OUT/summary.md and OUT/compare.png: "
-        "distinct position cells visited and first time an episode scored, mean and 95% CI over seeds.")
-    p.add_argument("--game", default=None, help="game to train on (default: SpriteMaze; with --plot-only: "
-                   "the comparison's)")
-    p.add_argument("--bonus", nargs="+", metavar="B", default=None,
-                   help=f"bonuses to compare, from {', '.join(BONUS_CHOICES)} (default: {' '.join(DEFAULT_BONUSES)}; "
-                   "with --plot-only: those found)")
-    p.add_argument("--seeds", nargs="+", type=int, metavar="S", default=None,
-                   help=f"seeds (default: {' '.join(map(str, DEFAULT_SEEDS))}; with --plot-only: those found)")
-    p.add_argument("--total-steps", type=int, default=None,
-                   help=f"agent steps per run, summed over envs (default: {DEFAULT_TOTAL_STEPS:,}: 20-30 minutes for "
-                   "the default SpriteMaze comparison on 2 CPU cores; with --plot-only: the comparison's)")
-    p.add_argument("--num-envs", type=int, default=DEFAULT_NUM_ENVS,
-                   help=f"parallel environments per run (default: {DEFAULT_NUM_ENVS})")
-    p.add_argument("--jobs", type=int, default=1, help="runs trained at the same time (default: 1)")
-    p.add_argument("--out", default=None, help="comparison directory (default: runs/compare-<game>)")
-    p.add_argument("--train-arg", action="append", default=[], metavar="ARG",
-                   help="extra `partaware train` flag(s) for every run, repeatable; write the value with '=', "
-                   "e.g. --train-arg=--idm-input=gray84 or --train-arg='--num-steps 64'")
-    p.add_argument("--plot-only", action="store_true", help="train nothing: re-read the run directories and "
-                   "rewrite the summary and the figure")
-    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
-                   help="show the overall progress bar (runs done / total; default: on)")
-    return p
-
-
 def run(args: argparse.Namespace) -> int:
-    """Execute ``partaware compare``. Bad input raises :class:`ConfigError` (a ValueError), one line."""
+    """Execute ``partaware compare``. ``args`` holds the CLI's options, with ``train_tokens`` and
+    ``train_given`` the --train-arg tokens and the train fields they set. Bad input raises
+    :class:`ConfigError`, one line."""
     if args.plot_only:
         return _plot_only(args)
     plan = _plan(args)
     out: Path = plan["out"]
     out.mkdir(parents=True, exist_ok=True)
-    _write_json(out / COMPARE_FILE, {k: plan[k] for k in ("game", "bonuses", "seeds", "total_steps", "num_envs",
-                                                         "train_args")})
+    _write_json(
+        out / COMPARE_FILE, {k: plan[k] for k in ("game", "bonuses", "seeds", "total_steps", "num_envs", "train_args")}
+    )
     failed = _execute(plan["runs"], plan["jobs"], out / LOG_DIR, plan["progress"])
     summary = summarise(out, bonuses=plan["bonuses"], seeds=plan["seeds"], total_steps=plan["total_steps"])
     _report(summary, out)
     if failed:
-        print(f"partaware: error: {len(failed)} of {len(plan['runs'])} runs failed: {', '.join(failed)} "
-              f"(logs in {out / LOG_DIR}); run the same command again to retry them", file=sys.stderr)
+        print(
+            f"partaware: error: {len(failed)} of {len(plan['runs'])} runs failed: {', '.join(failed)} "
+            f"(logs in {out / LOG_DIR}); run the same command again to retry them",
+            file=sys.stderr,
+        )
         return 1
     return 0
 
@@ -111,8 +92,12 @@ def _plot_only(args: argparse.Namespace) -> int:
     if not out.is_dir():
         raise ConfigError(f"--plot-only: {out} is not a directory; pass the comparison's --out")
     saved = _read_json(out / COMPARE_FILE) or {}
-    summary = summarise(out, bonuses=args.bonus or saved.get("bonuses"), seeds=args.seeds or saved.get("seeds"),
-                        total_steps=args.total_steps or saved.get("total_steps"))
+    summary = summarise(
+        out,
+        bonuses=args.bonus or saved.get("bonuses"),
+        seeds=args.seeds or saved.get("seeds"),
+        total_steps=args.total_steps or saved.get("total_steps"),
+    )
     if not summary["runs"]:
         raise ConfigError(f"--plot-only: no run directories with metrics in {out}")
     _report(summary, out)
@@ -127,29 +112,20 @@ def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def _train_args(raw: Sequence[str]) -> tuple[list[str], dict[str, Any]]:
-    """Split the --train-arg values into tokens and parse them with the real ``train`` parser."""
-    from .cli import UsageError, build_parser
-
-    tokens = [tok for value in raw for tok in shlex.split(value)]
-    try:
-        parsed = build_parser().parse_args(["train", *tokens])
-    except UsageError as exc:
-        raise ConfigError(f"--train-arg: {exc}") from None
-    if parsed.resume is not None or parsed.overwrite:
-        raise ConfigError("--train-arg: --resume and --overwrite are chosen by compare itself for each run")
-    given = {f.name: getattr(parsed, f.name) for f in dataclasses.fields(TrainConfig) if hasattr(parsed, f.name)}
+def _check_train_args(given: dict[str, Any]) -> dict[str, Any]:
+    """The train flags of --train-arg (parsed by the CLI's own ``train`` parser): refuse those compare
+    sets itself for each run."""
     own = [f"{_flag(k)} (use compare's {v})" for k, v in _OWN_FLAGS.items() if k in given]
     if own:
         raise ConfigError(f"--train-arg: compare sets these itself: {', '.join(own)}")
+    given = dict(given)
     given.pop("progress", None)  # children never draw bars: their output is not streamed
-    return tokens, given
+    return given
 
 
 def _plan(args: argparse.Namespace) -> dict[str, Any]:
     """Check everything and decide, per run, skip / resume / start. Nothing is created here."""
-    from .cli import RESUME_OVERRIDES
-    from .envs import check_game
+    from ..games import check_game
 
     game = args.game or "SpriteMaze"
     bonuses = list(args.bonus or DEFAULT_BONUSES)
@@ -167,7 +143,7 @@ def _plan(args: argparse.Namespace) -> dict[str, Any]:
     if args.jobs < 1:
         raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
     check_game(game)
-    tokens, given = _train_args(args.train_arg)
+    tokens, given = list(args.train_tokens), _check_train_args(args.train_given)
     if "reset_after_obs_init" not in given:
         # Fair coverage: without this the learner of rnd/part-rnd would continue the random agent's
         # episodes (spread over the maze) while `none`, which has no random phase, starts at the start.
@@ -175,15 +151,16 @@ def _plan(args: argparse.Namespace) -> dict[str, Any]:
         tokens = [*tokens, "--reset-after-obs-init"]
     base = resolve(TrainConfig(game=game, num_envs=args.num_envs, total_steps=max(total, 1), **given))
     if total < base.batch_size:
-        raise ConfigError(f"--total-steps {total} is less than one rollout (num_envs x num_steps = "
-                          f"{base.num_envs} x {base.num_steps} = {base.batch_size})")
+        raise ConfigError(
+            f"--total-steps {total} is less than one rollout (num_envs x num_steps = "
+            f"{base.num_envs} x {base.num_steps} = {base.batch_size})"
+        )
     out = Path(args.out) if args.out else Path("runs") / f"compare-{_short(game)}"
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} exists and is not a directory")
 
     threads = [] if "torch_threads" in given else ["--torch-threads", "1"]
-    resume_flags = [tok for k in RESUME_OVERRIDES if k in given and k != "total_steps"
-                    for tok in _as_flag(k, given[k])]
+    resume_flags = [tok for k in RESUME_OVERRIDES if k in given and k != "total_steps" for tok in _as_flag(k, given[k])]
     runs = []
     for bonus in bonuses:
         for seed in seeds:
@@ -193,16 +170,48 @@ def _plan(args: argparse.Namespace) -> dict[str, Any]:
             validate(cfg)
             state = _run_state(run_dir, cfg)
             if state == "start":
-                cmd = ["train", "--game", game, "--bonus", bonus, "--seed", str(seed), "--num-envs",
-                       str(args.num_envs), "--total-steps", str(total), "--run-dir", str(run_dir), *tokens,
-                       *threads, "--no-progress"]
+                cmd = [
+                    "train",
+                    "--game",
+                    game,
+                    "--bonus",
+                    bonus,
+                    "--seed",
+                    str(seed),
+                    "--num-envs",
+                    str(args.num_envs),
+                    "--total-steps",
+                    str(total),
+                    "--run-dir",
+                    str(run_dir),
+                    *tokens,
+                    *threads,
+                    "--no-progress",
+                ]
             else:
-                cmd = ["train", "--resume", str(run_dir), "--total-steps", str(total), *resume_flags, *threads,
-                       "--no-progress"]
+                cmd = [
+                    "train",
+                    "--resume",
+                    str(run_dir),
+                    "--total-steps",
+                    str(total),
+                    *resume_flags,
+                    *threads,
+                    "--no-progress",
+                ]
             runs.append({"name": name, "bonus": bonus, "seed": seed, "dir": run_dir, "state": state, "args": cmd})
-    return {"out": out, "game": game, "bonuses": bonuses, "seeds": seeds, "total_steps": total,
-            "num_envs": args.num_envs, "train_args": tokens, "jobs": args.jobs, "runs": runs,
-            "progress": getattr(args, "progress", True)}
+    return {
+        "out": out,
+        "game": game,
+        "bonuses": bonuses,
+        "seeds": seeds,
+        "total_steps": total,
+        "num_envs": args.num_envs,
+        "train_args": tokens,
+        "jobs": args.jobs,
+        "runs": runs,
+        "progress": getattr(args, "progress", True),
+    }
 
 
 def _as_flag(name: str, value: Any) -> list[str]:
@@ -213,8 +222,6 @@ def _as_flag(name: str, value: Any) -> list[str]:
 
 def _run_state(run_dir: Path, want: TrainConfig) -> str:
     """'done', 'resume' or 'start' for a run directory; refuses one that belongs to another experiment."""
-    from .cli import RESUME_OVERRIDES
-
     if run_dir.exists() and not run_dir.is_dir():
         raise ConfigError(f"{run_dir} exists and is not a directory")
     if not run_dir.is_dir() or not any(run_dir.iterdir()):
@@ -229,8 +236,10 @@ def _run_state(run_dir: Path, want: TrainConfig) -> str:
         if f.name in RESUME_OVERRIDES or f.name == "run_dir":
             continue
         if getattr(have, f.name) != getattr(want, f.name):
-            raise ConfigError(f"{run_dir} was trained with {_flag(f.name)} {getattr(have, f.name)!r} but this "
-                              f"comparison asks for {getattr(want, f.name)!r}; use another --out or remove {run_dir}")
+            raise ConfigError(
+                f"{run_dir} was trained with {_flag(f.name)} {getattr(have, f.name)!r} but this "
+                f"comparison asks for {getattr(want, f.name)!r}; use another --out or remove {run_dir}"
+            )
     last = _last_step(run_dir)
     return "done" if last is not None and last >= want.total_steps else "resume"
 
@@ -239,7 +248,7 @@ def _run_state(run_dir: Path, want: TrainConfig) -> str:
 # running the children
 def _child_env() -> dict[str, str]:
     env = dict(os.environ)
-    src = str(Path(__file__).resolve().parent.parent)  # the children import this very copy of partaware
+    src = str(Path(__file__).resolve().parents[2])  # src/: the children import this very copy of partaware
     env["PYTHONPATH"] = src + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return env
 
@@ -255,8 +264,15 @@ def _execute(runs: list[dict[str, Any]], jobs: int, log_dir: Path, progress: boo
 
     todo = [r for r in runs if r["state"] != "done"]
     log_dir.mkdir(parents=True, exist_ok=True)
-    bar = tqdm(total=len(runs), initial=len(runs) - len(todo), unit="run", desc="compare", dynamic_ncols=True,
-               disable=not progress, file=sys.stderr)
+    bar = tqdm(
+        total=len(runs),
+        initial=len(runs) - len(todo),
+        unit="run",
+        desc="compare",
+        dynamic_ncols=True,
+        disable=not progress,
+        file=sys.stderr,
+    )
     running: list[tuple[dict[str, Any], subprocess.Popen, Any, Any]] = []
     failed: list[str] = []
     env = _child_env()
@@ -270,8 +286,9 @@ def _execute(runs: list[dict[str, Any]], jobs: int, log_dir: Path, progress: boo
             fh.flush()
         # A session of its own: a Ctrl-C on the terminal reaches compare only, which then asks each child
         # once (SIGTERM) to checkpoint and stop; a second signal would make the trainer stop without one.
-        proc = subprocess.Popen(_child_command(r), stdout=out_fh, stderr=err_fh,
-                                stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+        proc = subprocess.Popen(
+            _child_command(r), stdout=out_fh, stderr=err_fh, stdin=subprocess.DEVNULL, env=env, start_new_session=True
+        )
         running.append((r, proc, out_fh, err_fh))
 
     def names() -> str:
@@ -295,15 +312,20 @@ def _execute(runs: list[dict[str, Any]], jobs: int, log_dir: Path, progress: boo
                     failed.append(r["name"])
                     tail = _tail(log_dir / f"{r['name']}.err", _TAIL_LINES)
                     tqdm.write("".join(f"  {r['name']}| {line}\n" for line in tail), file=sys.stderr, end="")
-                    tqdm.write(f"partaware: error: run {r['name']} failed with exit status {proc.returncode} "
-                               f"(log: {log_dir / (r['name'] + '.err')}); continuing with the others",
-                               file=sys.stderr)
+                    tqdm.write(
+                        f"partaware: error: run {r['name']} failed with exit status {proc.returncode} "
+                        f"(log: {log_dir / (r['name'] + '.err')}); continuing with the others",
+                        file=sys.stderr,
+                    )
                 bar.update(1)
                 bar.set_postfix_str(names())
     except KeyboardInterrupt:
         bar.close()
-        print(f"partaware: interrupted; asking {len(running)} running run(s) to checkpoint and stop "
-              "(run the same command again to continue)", file=sys.stderr)
+        print(
+            f"partaware: interrupted; asking {len(running)} running run(s) to checkpoint and stop "
+            "(run the same command again to continue)",
+            file=sys.stderr,
+        )
         for _, proc, _, _ in running:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
@@ -346,7 +368,7 @@ def _tail(path: Path, n: int) -> list[str]:
         return []
     starts = [i for i, line in enumerate(lines) if line.startswith("--- ")]
     if starts:
-        lines = lines[starts[-1] + 1:]
+        lines = lines[starts[-1] + 1 :]
     return lines[-n:]
 
 
@@ -375,7 +397,7 @@ def _read_run(run_dir: Path, budget: int | None) -> dict[str, Any] | None:
     if budget is not None:
         past = [i for i, r in enumerate(rows) if r["global_step"] >= budget]
         if past:
-            rows = rows[:past[0] + 1]
+            rows = rows[: past[0] + 1]
     last_step = int(rows[-1]["global_step"])
     cover = [(int(r["global_step"]), int(r["coverage/cells"])) for r in rows if r.get("coverage/cells") is not None]
     rooms = [r["coverage/rooms"] for r in rows if r.get("coverage/rooms") is not None]
@@ -387,11 +409,17 @@ def _read_run(run_dir: Path, budget: int | None) -> dict[str, Any] | None:
         if ret > 0 and (first_goal is None or step < first_goal):
             first_goal = int(step)
     return {
-        "dir": str(run_dir), "bonus": cfg.get("bonus"), "seed": cfg.get("seed"), "game": cfg.get("game"),
-        "steps": last_step, "finished": budget is None or last_step >= budget,
+        "dir": str(run_dir),
+        "bonus": cfg.get("bonus"),
+        "seed": cfg.get("seed"),
+        "game": cfg.get("game"),
+        "steps": last_step,
+        "finished": budget is None or last_step >= budget,
         "coverage": {"global_step": [s for s, _ in cover], "cells": [c for _, c in cover]} if cover else None,
-        "final_cells": cover[-1][1] if cover else None, "final_rooms": rooms[-1] if rooms else None,
-        "first_goal_step": first_goal, "final_return_mean_100": rows[-1].get("return_mean_100"),
+        "final_cells": cover[-1][1] if cover else None,
+        "final_rooms": rooms[-1] if rooms else None,
+        "first_goal_step": first_goal,
+        "final_return_mean_100": rows[-1].get("return_mean_100"),
     }
 
 
@@ -410,8 +438,12 @@ def _sort_key(bonus: str) -> tuple[int, str]:
     return (BONUS_CHOICES.index(bonus) if bonus in BONUS_CHOICES else len(BONUS_CHOICES), bonus)
 
 
-def summarise(out_dir: Path | str, bonuses: Sequence[str] | None = None, seeds: Sequence[int] | None = None,
-              total_steps: int | None = None) -> dict[str, Any]:
+def summarise(
+    out_dir: Path | str,
+    bonuses: Sequence[str] | None = None,
+    seeds: Sequence[int] | None = None,
+    total_steps: int | None = None,
+) -> dict[str, Any]:
     """Read every run directory under ``out_dir`` (a folder with config.json and metrics.jsonl) and aggregate
     per bonus over seeds. ``bonuses``/``seeds`` keep only those; the budget is ``total_steps``, else the
     comparison's compare.json, else the longest run. Returns a JSON-ready dict (see summary.json)."""
@@ -443,12 +475,14 @@ def summarise(out_dir: Path | str, bonuses: Sequence[str] | None = None, seeds: 
         censored = [budget if g is None else g for g in goals]
         med = float(statistics.median(censored))
         per_bonus[bonus] = {
-            "seeds": [r["seed"] for r in rs], "n": len(rs), "unfinished_seeds": [r["seed"] for r in rs
-                                                                               if not r["finished"]],
+            "seeds": [r["seed"] for r in rs],
+            "n": len(rs),
+            "unfinished_seeds": [r["seed"] for r in rs if not r["finished"]],
             "final_cells": mean_ci([r["final_cells"] for r in rs]),
             "first_goal": {
                 "per_seed": {str(r["seed"]): g for r, g in zip(rs, goals)},
-                "reached": len(reached), "fraction_reached": len(reached) / len(rs),
+                "reached": len(reached),
+                "fraction_reached": len(reached) / len(rs),
                 # never-reached seeds count as the budget here, so the median is a lower bound when it is one of them
                 "median_step_never_reached_as_budget": med,
                 "median_is_censored": sum(g is None for g in goals) * 2 >= len(rs),
@@ -457,14 +491,13 @@ def summarise(out_dir: Path | str, bonuses: Sequence[str] | None = None, seeds: 
             "final_return_mean_100": mean_ci(returns),
         }
     game = games[0] if len(games) == 1 else (games or saved.get("game", "?"))
-    return {"game": game, "total_steps": budget, "out": str(out),
-            "bonuses": per_bonus, "runs": found}
+    return {"game": game, "total_steps": budget, "out": str(out), "bonuses": per_bonus, "runs": found}
 
 
 # ---------------------------------------------------------------------------------------------
 # writing
 def _write_json(path: Path, data: Any) -> None:
-    from .checkpoint import write_text_atomic
+    from ..checkpoint import write_text_atomic
 
     write_text_atomic(path, json.dumps(data, indent=2) + "\n")
 
@@ -474,11 +507,12 @@ def _fmt(x: float | None, digits: int = 1) -> str:
 
 
 def summary_markdown(summary: dict[str, Any]) -> str:
-    lines = [f"# {summary['game']}: {len(summary['bonuses'])} bonuses, budget {summary['total_steps']:,} steps",
-             "",
-             "| bonus | seeds | final cells mean [95% CI] | goal reached | median first-goal step | "
-             "final return_mean_100 |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        f"# {summary['game']}: {len(summary['bonuses'])} bonuses, budget {summary['total_steps']:,} steps",
+        "",
+        "| bonus | seeds | final cells mean [95% CI] | goal reached | median first-goal step | final return_mean_100 |",
+        "|---|---|---|---|---|---|",
+    ]
     for bonus, b in summary["bonuses"].items():
         cells = b["final_cells"]
         if cells["mean"] is None:
@@ -492,18 +526,22 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         med_txt = f">= {med:,.0f}" if g["median_is_censored"] else f"{med:,.0f}"
         ret = b["final_return_mean_100"]
         ret_txt = "n/a" if ret["mean"] is None else f"{ret['mean']:.2f} ({ret['n']}/{b['n']} seeds)"
-        seeds = " ".join(map(str, b["seeds"])) + (f" (unfinished: {' '.join(map(str, b['unfinished_seeds']))})"
-                                                  if b["unfinished_seeds"] else "")
+        seeds = " ".join(map(str, b["seeds"])) + (
+            f" (unfinished: {' '.join(map(str, b['unfinished_seeds']))})" if b["unfinished_seeds"] else ""
+        )
         lines.append(f"| {bonus} | {seeds} | {cell_txt} | {g['reached']}/{b['n']} | {med_txt} | {ret_txt} |")
-    lines += ["",
-              "- final cells: distinct position cells visited by the end of the budget (`coverage/cells`); mean "
-              "over seeds, 95% CI from Student's t.",
-              "- goal reached: seeds with an episode of return > 0 within the budget.",
-              "- median first-goal step: median over seeds of the `global_step` of the first such episode, "
-              "**a seed that never reached the goal counted as the budget** (`>=` when that makes the median "
-              "only a lower bound).",
-              "- final return_mean_100: mean over the seeds that finished any episode (k/n) of the mean return of "
-              "their last 100 episodes.", ""]
+    lines += [
+        "",
+        "- final cells: distinct position cells visited by the end of the budget (`coverage/cells`); mean "
+        "over seeds, 95% CI from Student's t.",
+        "- goal reached: seeds with an episode of return > 0 within the budget.",
+        "- median first-goal step: median over seeds of the `global_step` of the first such episode, "
+        "**a seed that never reached the goal counted as the budget** (`>=` when that makes the median "
+        "only a lower bound).",
+        "- final return_mean_100: mean over the seeds that finished any episode (k/n) of the mean return of "
+        "their last 100 episodes.",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -546,12 +584,26 @@ def plot(summary: dict[str, Any], path: Path | str) -> Path:
         if goals:
             ax_g.plot(goals, ys_frac[1:-1], "o", color=color, markersize=4)
     if not any_cover:
-        ax_c.text(0.5, 0.5, "no coverage/cells in these runs\n(the env reports no position)", ha="center",
-                  va="center", transform=ax_c.transAxes)
-    ax_c.set(xlabel="environment steps (agent steps, all envs)", ylabel="distinct position cells visited",
-             title="coverage: mean and 95% CI over seeds")
-    ax_g.set(xlabel="environment steps (agent steps, all envs)", ylabel="fraction of seeds that reached the goal",
-             title="first episode with return > 0", ylim=(-0.03, 1.03), xlim=(0, budget or None))
+        ax_c.text(
+            0.5,
+            0.5,
+            "no coverage/cells in these runs\n(the env reports no position)",
+            ha="center",
+            va="center",
+            transform=ax_c.transAxes,
+        )
+    ax_c.set(
+        xlabel="environment steps (agent steps, all envs)",
+        ylabel="distinct position cells visited",
+        title="coverage: mean and 95% CI over seeds",
+    )
+    ax_g.set(
+        xlabel="environment steps (agent steps, all envs)",
+        ylabel="fraction of seeds that reached the goal",
+        title="first episode with return > 0",
+        ylim=(-0.03, 1.03),
+        xlim=(0, budget or None),
+    )
     for ax in (ax_c, ax_g):
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:

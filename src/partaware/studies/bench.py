@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from .config import TrainConfig, resolve
-from .metrics import METRICS_FILE, read_jsonl
+from ..config import TrainConfig, resolve
+from ..metrics import METRICS_FILE, read_jsonl
 
 
 def machine_info(device: torch.device) -> dict[str, Any]:
@@ -95,13 +95,19 @@ def _rate(fn, samples: int, repeats: int, device: torch.device) -> float:
 
 def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str, Any]:
     """Every figure for one bonus (runs in its own process)."""
-    from .ppo import ppo_step
-    from .storage import minibatches
-    from .train import Trainer
+    from ..agent.ppo import ppo_step
+    from ..agent.storage import minibatches
+    from ..train import Trainer
 
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = dataclasses.replace(cfg, run_dir=str(Path(tmp) / "run"), progress=False, obs_norm_init_iters=init_iters,
-                                  total_steps=cfg.batch_size * (iterations + 1), checkpoint_every=10**9)
+        cfg = dataclasses.replace(
+            cfg,
+            run_dir=str(Path(tmp) / "run"),
+            progress=False,
+            obs_norm_init_iters=init_iters,
+            total_steps=cfg.batch_size * (iterations + 1),
+            checkpoint_every=10**9,
+        )
         trainer = Trainer(cfg)
         dev = trainer.device
         out: dict[str, Any] = {"bonus": cfg.bonus, "idm_input": cfg.idm_input}
@@ -133,30 +139,28 @@ def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str,
                 ppo_step(trainer.policy, trainer.optimizer, part, cfg)
 
         out["ppo_samples_per_s"] = _rate(ppo_epoch, cfg.batch_size, 1, dev)
-        mb_index, mb = epoch[0].index, epoch[0]
-        bonus = trainer.bonus
-        if cfg.bonus != "none":
-            from .bonus.rnd import RNDBonus
-
-            out["rnd_samples_per_s"] = _rate(lambda: RNDBonus.update(bonus, trainer.rollout, mb.index),
-                                             int(len(mb_index) * cfg.update_proportion), 2, dev)
-        if hasattr(bonus, "idm") and getattr(bonus, "train_idm", False):
-            keep = max(1, int(len(mb_index) * cfg.idm_update_proportion))
-            out["idm_samples_per_s"] = _rate(lambda: bonus.idm_step(trainer.rollout, mb_index[:keep]), keep, 2, dev)
+        # The bonus's own optimisation steps (the RND predictor, the IDM), each on its share of one minibatch.
+        mb_index = epoch[0].index
+        part_rates: dict[str, tuple[float, float]] = {}
+        for name, (step, share) in trainer.bonus.update_parts().items():
+            keep = mb_index[: max(1, int(len(mb_index) * share))]
+            part_rates[name] = (
+                _rate(lambda step=step, keep=keep: step(trainer.rollout, keep), len(keep), 2, dev),
+                share,
+            )
+            out[f"{name}_samples_per_s"] = part_rates[name][0]
 
         # The limit implied by the parts, per agent step.
         t_step = 1.0 / out["rollout_sps"] + cfg.update_epochs / out["ppo_samples_per_s"]
-        if "rnd_samples_per_s" in out:
-            t_step += cfg.update_epochs * cfg.update_proportion / out["rnd_samples_per_s"]
-        if "idm_samples_per_s" in out:
-            t_step += cfg.update_epochs * cfg.idm_update_proportion / out["idm_samples_per_s"]
+        for rate, share in part_rates.values():
+            t_step += cfg.update_epochs * share / rate
         out["parts_limit_sps"] = 1.0 / t_step
 
         # The real loop: one warm-up update (first-touch allocations), then ``iterations`` timed ones,
         # each timed by the trainer itself from its rollout to its log row. The parts' own buffers (a
         # whole epoch of minibatches) go first, so the peak below is the trainer's.
         epoch.clear()
-        mb = batch = None
+        batch = None
         trainer.iteration, trainer.global_step = 0, 0
         if dev.type == "cuda":
             torch.cuda.reset_peak_memory_stats(dev)
@@ -184,12 +188,13 @@ def _child(queue, cfg_dict: dict[str, Any], iterations: int, init_iters: int) ->
         queue.put({"bonus": cfg_dict["bonus"], "error": f"{type(exc).__name__}: {exc}"})
 
 
-def run_bench(base: TrainConfig, bonuses: list[str], idm_inputs: list[str], iterations: int,
-              init_iters: int) -> dict[str, Any]:
+def run_bench(
+    base: TrainConfig, bonuses: list[str], idm_inputs: list[str], iterations: int, init_iters: int
+) -> dict[str, Any]:
     ctx = mp.get_context("spawn")
     results = []
     for bonus in bonuses:
-        for idm_input in (idm_inputs if bonus not in ("none", "rnd") else [idm_inputs[0]]):
+        for idm_input in idm_inputs if bonus not in ("none", "rnd") else [idm_inputs[0]]:
             cfg = resolve(dataclasses.replace(base, bonus=bonus, idm_input=idm_input))
             queue = ctx.Queue()
             proc = ctx.Process(target=_child, args=(queue, cfg.to_dict(), iterations, init_iters))
@@ -205,23 +210,41 @@ def run_bench(base: TrainConfig, bonuses: list[str], idm_inputs: list[str], iter
         for r in results:
             if "full_loop_sps" in r:
                 r["full_over_rnd"] = r["full_loop_sps"] / rnd["full_loop_sps"]
-    from .train import resolve_device
+    from ..train import resolve_device
 
-    return {"machine": machine_info(resolve_device(base.device)),
-            "config": {"game": base.game, "num_envs": base.num_envs, "num_steps": base.num_steps,
-                       "update_epochs": base.update_epochs, "num_minibatches": base.num_minibatches,
-                       "iterations": iterations, "init_iters": init_iters,
-                       "torch_threads": base.torch_threads, "channels_last": base.channels_last},
-            "results": results}
+    return {
+        "machine": machine_info(resolve_device(base.device)),
+        "config": {
+            "game": base.game,
+            "num_envs": base.num_envs,
+            "num_steps": base.num_steps,
+            "update_epochs": base.update_epochs,
+            "num_minibatches": base.num_minibatches,
+            "iterations": iterations,
+            "init_iters": init_iters,
+            "torch_threads": base.torch_threads,
+            "channels_last": base.channels_last,
+        },
+        "results": results,
+    }
 
 
-COLUMNS = [("bonus", "bonus", "{}"), ("idm_input", "idm", "{}"), ("env_sps", "env SPS", "{:.0f}"),
-           ("obs_init_sps", "init SPS", "{:.0f}"), ("rollout_sps", "rollout SPS", "{:.0f}"),
-           ("ppo_samples_per_s", "PPO smp/s", "{:.0f}"), ("rnd_samples_per_s", "RND smp/s", "{:.0f}"),
-           ("idm_samples_per_s", "IDM smp/s", "{:.0f}"), ("parts_limit_sps", "limit SPS", "{:.0f}"),
-           ("full_loop_sps", "full SPS", "{:.0f}"), ("full_over_limit", "full/limit", "{:.2f}"),
-           ("full_over_rnd", "full/rnd", "{:.2f}"), ("peak_host_mib", "host MiB", "{:.0f}"),
-           ("peak_gpu_mib", "GPU MiB", "{:.0f}")]
+COLUMNS = [
+    ("bonus", "bonus", "{}"),
+    ("idm_input", "idm", "{}"),
+    ("env_sps", "env SPS", "{:.0f}"),
+    ("obs_init_sps", "init SPS", "{:.0f}"),
+    ("rollout_sps", "rollout SPS", "{:.0f}"),
+    ("ppo_samples_per_s", "PPO smp/s", "{:.0f}"),
+    ("rnd_samples_per_s", "RND smp/s", "{:.0f}"),
+    ("idm_samples_per_s", "IDM smp/s", "{:.0f}"),
+    ("parts_limit_sps", "limit SPS", "{:.0f}"),
+    ("full_loop_sps", "full SPS", "{:.0f}"),
+    ("full_over_limit", "full/limit", "{:.2f}"),
+    ("full_over_rnd", "full/rnd", "{:.2f}"),
+    ("peak_host_mib", "host MiB", "{:.0f}"),
+    ("peak_gpu_mib", "GPU MiB", "{:.0f}"),
+]
 
 
 def format_row(r: dict[str, Any]) -> str:
@@ -241,6 +264,8 @@ def format_table(report: dict[str, Any]) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     m = report["machine"]
     lines.append("")
-    lines.append(f"machine: {m['cpu']}, {m['cores']} cores, torch {m['torch']}, "
-                 f"device {m['device']}{', ' + m['gpu'] if 'gpu' in m else ''}; config {json.dumps(report['config'])}")
+    lines.append(
+        f"machine: {m['cpu']}, {m['cores']} cores, torch {m['torch']}, "
+        f"device {m['device']}{', ' + m['gpu'] if 'gpu' in m else ''}; config {json.dumps(report['config'])}"
+    )
     return "\n".join(lines)

@@ -1,196 +1,18 @@
-"""SpriteMaze: a small synthetic pixel maze for testing exploration bonuses.
-
-Why this exists: ALE games are slow and their "interesting parts" are not known
-exactly, so an exploration bonus (attention IDM + discrete code + RND) is hard to
-debug on them. SpriteMaze is a scene whose parts are known by construction:
-
-* a fixed, textured, static background (mid-gray noise floor, darker walls),
-* a small bright *agent sprite* (3x3 px at 84x84) that is the only thing the actions
-  control, drawn at the centre of the agent's maze cell,
-* a few *distractor blobs* of similar size and brightness that wander on their own,
-  independent of the actions (the classic "noisy TV" for a novelty bonus: a good
-  controllable-part bonus should ignore them),
-* a sparse reward +1 at the goal cell (the corner opposite the start), which ends
-  the episode.
-
-The batch of ``N`` mazes is stepped with numpy array operations (no per-env Python
-loop), and the class follows the trainer's vector-env protocol that is also used for
-ALE (``reset(seed)``, ``step(actions)`` with same-step autoreset, ``rgb()``,
-``settings()``, ``get_state()``/``set_state()``, ``close()``).
-
-Layout: all N envs share one maze generated from ``layout_seed`` (a "perfect" maze
-from a randomised depth-first search, so every cell -- in particular the goal -- is
-reachable from the start; of ``layout_candidates`` such mazes the one with the longest
-start->goal path is kept; ``loop_fraction`` optionally knocks out extra walls to add
-loops). Start is cell (0, 0) (top left), goal is (maze_size-1, maze_size-1).
-
-Gray picture geometry (84x84): ``cell_px = 84 // maze_size`` pixels per cell (12 for
-the default 7), the maze is centred with a margin of ``(84 - maze_size*cell_px)//2``
-pixels (drawn as wall). A closed side of a cell is its 1-px border, so a wall between
-two cells is 2 px thick; cell corners are always wall ("posts").
-
-A gymnasium single env ``SpriteMazeEnv`` (id ``"partaware/SpriteMaze-v0"``) wraps a
-1-env batch; it is registered when this module is imported.
-"""
+"""SpriteMaze's dynamics: N mazes stepped together with numpy (the trainer's vector-env protocol), and
+a gymnasium single env over a 1-env batch (registered as ``partaware/SpriteMaze-v0``)."""
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Any
 
 import gymnasium
 import numpy as np
 
-__all__ = [
-    "SpriteMazeVecEnv",
-    "SpriteMazeEnv",
-    "register_sprite_maze",
-    "ENV_ID",
-    "ACTION_MEANINGS",
-]
+from .layout import DELTAS, ascii_layout, check_float, check_int, make_layout, shortest_path
+from .render import AGENT_LEVEL, OBS_SIZE, MazeRenderer
 
 ENV_ID = "partaware/SpriteMaze-v0"
-
-OBS_SIZE = 84  # gray observation side (pixels)
-RGB_SIZE = 160  # RGB render side (pixels)
 FRAME_STACK = 4
-
-ACTION_MEANINGS = ("NOOP", "UP", "DOWN", "LEFT", "RIGHT")
-# (d_row, d_col) per action; row grows downwards, like image rows.
-_DELTAS = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], dtype=np.int64)
-
-# Gray levels. Kept fixed (not constructor parameters) so that the agent sprite is
-# always the *unique* brightest thing in the picture: tests and debugging tools can
-# locate it with ``obs == AGENT_LEVEL``.
-AGENT_LEVEL = 255
-GOAL_LEVEL = 180  # goal marker (a ring inside the goal cell)
-FLOOR_LEVEL = 112  # mean of the floor texture ("mid-gray noise")
-WALL_LEVEL = 44  # mean of the wall texture (darker than any floor pixel)
-WALL_NOISE = 8  # walls have a little texture too, +-8
-
-# RGB colours (same scene as the gray picture; agent in a distinct colour).
-_AGENT_RGB = (255, 40, 40)  # red
-_GOAL_RGB = (60, 210, 60)  # green
-# Distractors cycle through these; chosen with roughly the brightness of the agent
-# so that colour, not luminance, is what distinguishes them in the RGB render.
-_DISTRACTOR_RGB = ((60, 220, 255), (255, 80, 255), (255, 200, 40), (235, 235, 235))
-
-
-def _check_int(name: str, value: Any, low: int | None = None, high: int | None = None) -> int:
-    """Validate an integer parameter (bools rejected: ``True`` is not a size)."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be an int, got {value!r} ({type(value).__name__})")
-    value = int(value)
-    if low is not None and value < low:
-        raise ValueError(f"{name} must be >= {low}, got {value}")
-    if high is not None and value > high:
-        raise ValueError(f"{name} must be <= {high}, got {value}")
-    return value
-
-
-def _check_float(name: str, value: Any, low: float, high: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not (low <= value <= high):  # also rejects NaN
-        raise ValueError(f"{name} must be in [{low}, {high}], got {value}")
-    return value
-
-
-def _generate_maze(size: int, rng: np.random.Generator, loop_fraction: float) -> np.ndarray:
-    """Return ``open_`` (size, size, 5) bool: ``open_[r, c, a]`` = action ``a`` may move.
-
-    Randomised depth-first search ("recursive backtracker") carves a perfect maze: a
-    spanning tree of the grid, hence every cell is reachable from every other one and
-    the goal is guaranteed reachable from the start. Then each remaining interior wall
-    is removed with probability ``loop_fraction`` (0 keeps the perfect maze).
-    Action 0 (noop) has delta (0, 0), so marking it open is harmless and keeps the
-    step a single gather.
-    """
-    open_ = np.zeros((size, size, 5), dtype=bool)
-    open_[:, :, 0] = True
-    visited = np.zeros((size, size), dtype=bool)
-    stack = [(0, 0)]
-    visited[0, 0] = True
-    while stack:
-        r, c = stack[-1]
-        nbrs = []
-        for a in (1, 2, 3, 4):
-            nr, nc = r + _DELTAS[a, 0], c + _DELTAS[a, 1]
-            if 0 <= nr < size and 0 <= nc < size and not visited[nr, nc]:
-                nbrs.append((a, int(nr), int(nc)))
-        if not nbrs:
-            stack.pop()
-            continue
-        a, nr, nc = nbrs[int(rng.integers(len(nbrs)))]
-        open_[r, c, a] = True
-        open_[nr, nc, _opposite(a)] = True
-        visited[nr, nc] = True
-        stack.append((nr, nc))
-    if loop_fraction > 0.0:
-        # Only look at DOWN and RIGHT walls so that every interior wall is seen once,
-        # in a fixed order (determinism).
-        for r in range(size):
-            for c in range(size):
-                for a in (2, 4):
-                    nr, nc = r + _DELTAS[a, 0], c + _DELTAS[a, 1]
-                    if nr < size and nc < size and not open_[r, c, a]:
-                        if rng.random() < loop_fraction:
-                            open_[r, c, a] = True
-                            open_[nr, nc, _opposite(a)] = True
-    return open_
-
-
-def _opposite(a: int) -> int:
-    return {1: 2, 2: 1, 3: 4, 4: 3}[a]
-
-
-def _bfs_actions(open_: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> list[int] | None:
-    """A shortest action sequence from ``start`` to ``goal`` (None if unreachable)."""
-    prev: dict[tuple[int, int], tuple[tuple[int, int], int] | None] = {start: None}
-    queue = deque([start])
-    while queue:
-        cell = queue.popleft()
-        if cell == goal:
-            break
-        for a in (1, 2, 3, 4):
-            if open_[cell[0], cell[1], a]:
-                nxt = (cell[0] + int(_DELTAS[a, 0]), cell[1] + int(_DELTAS[a, 1]))
-                if nxt not in prev:
-                    prev[nxt] = (cell, a)
-                    queue.append(nxt)
-    if goal not in prev:
-        return None
-    actions: list[int] = []
-    cell = goal
-    while prev[cell] is not None:
-        cell, a = prev[cell]
-        actions.append(a)
-    return actions[::-1]
-
-
-def _make_layout(
-    size: int, layout_seed: int, loop_fraction: float, candidates: int
-) -> np.ndarray:
-    """Draw ``candidates`` mazes from one generator seeded by ``layout_seed``; keep the
-    one whose shortest start->goal path is longest (first one on ties).
-
-    Why: a random perfect maze sometimes has an almost straight solution (for 7x7 the
-    minimum is 12 steps, and some seeds give exactly that), which makes a poor
-    hard-exploration test. Picking the longest of a few candidates keeps the layout a
-    deterministic function of the settings while making long paths the norm.
-    """
-    rng = np.random.default_rng(layout_seed)
-    start, goal = (0, 0), (size - 1, size - 1)
-    best, best_len = None, -1
-    for _ in range(candidates):
-        open_ = _generate_maze(size, rng, loop_fraction)
-        path = _bfs_actions(open_, start, goal)
-        assert path is not None  # a carved maze is connected
-        if len(path) > best_len:
-            best, best_len = open_, len(path)
-    assert best is not None
-    return best
 
 
 class SpriteMazeVecEnv:
@@ -273,15 +95,15 @@ class SpriteMazeVecEnv:
         distractor_brightness: int = 235,
         texture_noise: int = 24,
     ) -> None:
-        self.num_envs = _check_int("num_envs", num_envs, low=1)
-        self.maze_size = _check_int("maze_size", maze_size, low=2, high=OBS_SIZE // 3)
-        self.max_episode_steps = _check_int("max_episode_steps", max_episode_steps, low=1)
-        self.num_distractors = _check_int("num_distractors", num_distractors, low=0)
-        self.sprite_size = _check_int("sprite_size", sprite_size, low=1)
-        self.seed_texture = _check_int("seed_texture", seed_texture, low=0)
-        self.layout_seed = _check_int("layout_seed", layout_seed, low=0)
-        self.loop_fraction = _check_float("loop_fraction", loop_fraction, 0.0, 1.0)
-        self.layout_candidates = _check_int("layout_candidates", layout_candidates, low=1, high=1000)
+        self.num_envs = check_int("num_envs", num_envs, low=1)
+        self.maze_size = check_int("maze_size", maze_size, low=2, high=OBS_SIZE // 3)
+        self.max_episode_steps = check_int("max_episode_steps", max_episode_steps, low=1)
+        self.num_distractors = check_int("num_distractors", num_distractors, low=0)
+        self.sprite_size = check_int("sprite_size", sprite_size, low=1)
+        self.seed_texture = check_int("seed_texture", seed_texture, low=0)
+        self.layout_seed = check_int("layout_seed", layout_seed, low=0)
+        self.loop_fraction = check_float("loop_fraction", loop_fraction, 0.0, 1.0)
+        self.layout_candidates = check_int("layout_candidates", layout_candidates, low=1, high=1000)
         self.cell_px = OBS_SIZE // self.maze_size
         # The sprite sits inside the cell's 1-px wall border, so it never overlaps a
         # wall and its cell is unambiguous from its pixels.
@@ -292,42 +114,34 @@ class SpriteMazeVecEnv:
                 f"use a smaller maze_size or sprite_size"
             )
         self._dis_hi = OBS_SIZE - self.sprite_size  # max top-left pixel of a distractor
-        self.distractor_speed = _check_int(
-            "distractor_speed", distractor_speed, low=1, high=self._dis_hi
-        )
-        self.distractor_turn_prob = _check_float(
-            "distractor_turn_prob", distractor_turn_prob, 0.0, 1.0
-        )
-        self.distractor_brightness = _check_int(
+        self.distractor_speed = check_int("distractor_speed", distractor_speed, low=1, high=self._dis_hi)
+        self.distractor_turn_prob = check_float("distractor_turn_prob", distractor_turn_prob, 0.0, 1.0)
+        self.distractor_brightness = check_int(
             "distractor_brightness", distractor_brightness, low=0, high=AGENT_LEVEL - 1
         )
-        self.texture_noise = _check_int("texture_noise", texture_noise, low=0, high=60)
+        self.texture_noise = check_int("texture_noise", texture_noise, low=0, high=60)
 
         m = self.maze_size
         self.margin_px = (OBS_SIZE - m * self.cell_px) // 2
         self.start = (0, 0)
         self.goal = (m - 1, m - 1)
-        self._open = _make_layout(m, self.layout_seed, self.loop_fraction, self.layout_candidates)
+        self._open = make_layout(m, self.layout_seed, self.loop_fraction, self.layout_candidates)
         self._goal_arr = np.array(self.goal, dtype=np.int64)
         self._start_arr = np.array(self.start, dtype=np.int64)
-        self._bg_gray, self._bg_rgb = self._make_background()
-
-        # Precomputed index helpers for the vectorised sprite drawing.
-        n, k, s = self.num_envs, self.num_distractors, self.sprite_size
-        self._env_idx = np.arange(n)
-        self._sprite_off = np.arange(s)
-        self._inset = (self.cell_px - s) // 2  # sprite top-left offset inside a cell
-        rgb_idx = (np.arange(RGB_SIZE) * OBS_SIZE) // RGB_SIZE  # nearest upsample source
-        self._rgb_flat_idx = (rgb_idx[:, None] * OBS_SIZE + rgb_idx[None, :]).ravel()
-        self._dis_rgb = np.array(
-            [_DISTRACTOR_RGB[i % len(_DISTRACTOR_RGB)] for i in range(k)], dtype=np.uint8
-        ).reshape(k, 3)
+        self.renderer = MazeRenderer(
+            self._open,
+            self.goal,
+            self.sprite_size,
+            self.num_distractors,
+            self.distractor_brightness,
+            self.seed_texture,
+            self.texture_noise,
+        )
+        n, k = self.num_envs, self.num_distractors
         # Velocity choices: nonzero on both axes so a distractor never stands still
         # (a still blob would be part of the background for the bonus).
         v = self.distractor_speed
-        self._vel_choices = np.array(
-            [x for x in range(-v, v + 1) if x != 0], dtype=np.int64
-        )
+        self._vel_choices = np.array([x for x in range(-v, v + 1) if x != 0], dtype=np.int64)
 
         # Dynamic state (set by reset / set_state).
         self._rng: np.random.Generator | None = None
@@ -347,9 +161,7 @@ class SpriteMazeVecEnv:
 
     def cell_bounds(self, row: int, col: int) -> tuple[int, int, int, int]:
         """Pixel box ``(y0, y1, x0, x1)`` (half-open) of a cell in the 84x84 picture."""
-        y0 = self.margin_px + row * self.cell_px
-        x0 = self.margin_px + col * self.cell_px
-        return y0, y0 + self.cell_px, x0, x0 + self.cell_px
+        return self.renderer.cell_bounds(row, col)
 
     def shortest_path_actions(
         self, start: tuple[int, int] | None = None, goal: tuple[int, int] | None = None
@@ -357,120 +169,14 @@ class SpriteMazeVecEnv:
         """Breadth-first search: a shortest action sequence from ``start`` to ``goal``."""
         start = tuple(int(x) for x in (self.start if start is None else start))
         goal = tuple(int(x) for x in (self.goal if goal is None else goal))
-        path = _bfs_actions(self._open, start, goal)  # type: ignore[arg-type]
+        path = shortest_path(self._open, start, goal)  # type: ignore[arg-type]
         if path is None:  # cannot happen for a generated maze; guard anyway
             raise RuntimeError(f"goal {goal} unreachable from {start}")
         return path
 
     def ascii_layout(self) -> str:
         """Text drawing of the maze: ``S`` start, ``G`` goal, ``#`` walls."""
-        m = self.maze_size
-        rows = []
-        for r in range(m):
-            top = "#"
-            mid = "#"
-            for c in range(m):
-                top += ("  " if self._open[r, c, 1] else "##") + "#"
-                ch = "S" if (r, c) == self.start else "G" if (r, c) == self.goal else " "
-                mid += ch + " " + (" " if self._open[r, c, 4] else "#")
-            rows += [top, mid]
-        rows.append("#" * (3 * m + 1))
-        return "\n".join(rows)
-
-    # ------------------------------------------------------------------ rendering
-    def _make_background(self) -> tuple[np.ndarray, np.ndarray]:
-        """Static gray (84, 84) and RGB (3, 84, 84) backgrounds: texture, walls, goal.
-
-        Drawn once; every step copies it and draws the sprites on top, which is what
-        makes the batch render cheap.
-        """
-        rng = np.random.default_rng(self.seed_texture)
-        nz = self.texture_noise
-        floor = rng.integers(FLOOR_LEVEL - nz, FLOOR_LEVEL + nz + 1, size=(OBS_SIZE, OBS_SIZE))
-        wall = rng.integers(WALL_LEVEL - WALL_NOISE, WALL_LEVEL + WALL_NOISE + 1, size=(OBS_SIZE, OBS_SIZE))
-        is_floor = np.zeros((OBS_SIZE, OBS_SIZE), dtype=bool)
-        cp = self.cell_px
-        for r in range(self.maze_size):
-            for c in range(self.maze_size):
-                y0, y1, x0, x1 = self.cell_bounds(r, c)
-                is_floor[y0 + 1 : y1 - 1, x0 + 1 : x1 - 1] = True
-                # Open sides: the border pixels (minus the corner posts) become floor.
-                if self._open[r, c, 1]:
-                    is_floor[y0, x0 + 1 : x1 - 1] = True
-                if self._open[r, c, 2]:
-                    is_floor[y1 - 1, x0 + 1 : x1 - 1] = True
-                if self._open[r, c, 3]:
-                    is_floor[y0 + 1 : y1 - 1, x0] = True
-                if self._open[r, c, 4]:
-                    is_floor[y0 + 1 : y1 - 1, x1 - 1] = True
-        gray = np.where(is_floor, floor, wall)
-        # Goal marker: a 1-px ring inset by 1 px from the cell interior; it is not
-        # part of the sprite area ((cp - s)//2 inset), so it never hides the agent.
-        y0, y1, x0, x1 = self.cell_bounds(*self.goal)
-        ring = np.zeros_like(is_floor)
-        ring[y0 + 2 : y1 - 2, x0 + 2 : x1 - 2] = True
-        if cp - 6 > 0:
-            ring[y0 + 3 : y1 - 3, x0 + 3 : x1 - 3] = False
-        gray = np.where(ring, GOAL_LEVEL, gray).astype(np.uint8)
-
-        # Colour: brownish floor, bluish walls, green goal ring, all from the same
-        # texture so that the RGB render is the same scene as the gray one.
-        g = gray.astype(np.float32)
-        floor_rgb = np.stack([g * 1.0, g * 0.85, g * 0.65])
-        wall_rgb = np.stack([g * 0.6, g * 0.7, g * 1.6])
-        rgb = np.where(is_floor[None], floor_rgb, wall_rgb)
-        rgb = np.where(ring[None], np.array(_GOAL_RGB, np.float32)[:, None, None], rgb)
-        rgb = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
-        return gray, rgb
-
-    def _sprite_index(self, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Fancy indices (B,1,1), (B,s,1), (B,1,s) of the agent sprite for cells ``pos`` (B,2)."""
-        top = self.margin_px + pos * self.cell_px + self._inset  # (B, 2) pixel top-left
-        rows = top[:, 0, None] + self._sprite_off  # (B, s)
-        cols = top[:, 1, None] + self._sprite_off
-        b = np.arange(pos.shape[0])[:, None, None]
-        return b, rows[:, :, None], cols[:, None, :]
-
-    def _dis_index(self, dis_pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Fancy indices (B,1,1,1), (B,K,s,1), (B,K,1,s) of distractor pixels."""
-        rows = dis_pos[:, :, 0, None] + self._sprite_off  # (B, K, s)
-        cols = dis_pos[:, :, 1, None] + self._sprite_off
-        b = np.arange(dis_pos.shape[0])[:, None, None, None]
-        return b, rows[:, :, :, None], cols[:, :, None, :]
-
-    def _draw_gray(self, out: np.ndarray, pos: np.ndarray, dis_pos: np.ndarray) -> None:
-        """Render into ``out`` (B, 84, 84) uint8 (may be a strided view of the stack).
-
-        Draw order background -> distractors -> agent: the agent is on top so it is
-        always fully visible (exactly sprite_size**2 pixels at AGENT_LEVEL).
-        """
-        np.copyto(out, self._bg_gray)  # broadcasts (84,84) over B
-        if self.num_distractors:
-            out[self._dis_index(dis_pos)] = self.distractor_brightness
-        out[self._sprite_index(pos)] = AGENT_LEVEL
-
-    def _render_rgb(self, pos: np.ndarray, dis_pos: np.ndarray) -> np.ndarray:
-        """uint8 (B, 3, 160, 160) colour render for agent cells ``pos`` (B,2)."""
-        bsz = pos.shape[0]
-        img = np.empty((bsz, 3, OBS_SIZE, OBS_SIZE), dtype=np.uint8)
-        np.copyto(img, self._bg_rgb)
-        # Channel-first fancy indices: prepend a channel axis to the pixel indices.
-        ch = np.arange(3)
-        if self.num_distractors:
-            b, r, c = self._dis_index(dis_pos)  # (B,1,1,1), (B,K,s,1), (B,K,1,s)
-            img[b[..., None], ch[:, None, None, None], r[:, None], c[:, None]] = (
-                self._dis_rgb.T[None, :, :, None, None]  # (1,3,K,1,1) vs (B,3,K,s,s)
-            )
-        b, r, c = self._sprite_index(pos)  # (B,1,1), (B,s,1), (B,1,s)
-        img[b[..., None], ch[:, None, None], r[:, None], c[:, None]] = (
-            np.array(_AGENT_RGB, dtype=np.uint8)[:, None, None]
-        )
-        # Nearest-neighbour upsample 84 -> 160 (the same scene at its own scale) as one
-        # np.take over the flattened picture: it yields a C-contiguous result directly
-        # (chained fancy indexing on the last axis gave a strided array whose
-        # ascontiguousarray copy cost ~3x more).
-        flat = np.take(img.reshape(bsz, 3, OBS_SIZE * OBS_SIZE), self._rgb_flat_idx, axis=2)
-        return flat.reshape(bsz, 3, RGB_SIZE, RGB_SIZE)
+        return ascii_layout(self._open, self.start, self.goal)
 
     # ------------------------------------------------------------------ dynamics
     def _move_distractors(self) -> None:
@@ -501,27 +207,23 @@ class SpriteMazeVecEnv:
         n, k = self.num_envs, self.num_distractors
         assert self._rng is not None
         self._dis_pos = self._rng.integers(0, self._dis_hi + 1, size=(n, k, 2)).astype(np.int64)
-        self._dis_vel = self._vel_choices[
-            self._rng.integers(0, len(self._vel_choices), size=(n, k, 2))
-        ]
+        self._dis_vel = self._vel_choices[self._rng.integers(0, len(self._vel_choices), size=(n, k, 2))]
 
     # ------------------------------------------------------------------ protocol
     def reset(self, seed: int) -> np.ndarray:
         """Reset all envs; returns uint8 (N, 4, 84, 84), the stack filled with frame 0."""
         self._check_open()
-        seed = _check_int("seed", seed, low=0)
+        seed = check_int("seed", seed, low=0)
         self._rng = np.random.default_rng(seed)
         self._pos = np.broadcast_to(self._start_arr, (self.num_envs, 2)).copy()
         self._t = np.zeros(self.num_envs, dtype=np.int64)
         self._ep_return = np.zeros(self.num_envs, dtype=np.float32)
         self._init_distractors()
-        self._draw_gray(self._stack[:, -1], self._pos, self._dis_pos)
+        self.renderer.draw_gray(self._stack[:, -1], self._pos, self._dis_pos)
         self._stack[:, :-1] = self._stack[:, -1:]
         return self._stack.copy()
 
-    def step(
-        self, actions: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Step all envs with ``actions`` int (N,) in [0, 5). See the class docstring."""
         self._check_open()
         if self._rng is None:
@@ -542,7 +244,7 @@ class SpriteMazeVecEnv:
 
         # Agent: move one cell where the side is open (walls block; outer border is a wall).
         can = self._open[self._pos[:, 0], self._pos[:, 1], a]
-        self._pos = self._pos + _DELTAS[a] * can[:, None]
+        self._pos = self._pos + DELTAS[a] * can[:, None]
         self._move_distractors()
         self._t += 1
 
@@ -556,7 +258,7 @@ class SpriteMazeVecEnv:
 
         # New frame into the stack (oldest dropped; numpy handles the overlap).
         self._stack[:, :-1] = self._stack[:, 1:]
-        self._draw_gray(self._stack[:, -1], self._pos, self._dis_pos)
+        self.renderer.draw_gray(self._stack[:, -1], self._pos, self._dis_pos)
         obs = self._stack.copy()
         final_position = self._pos.copy()
         episode_return = np.where(done, self._ep_return, 0.0).astype(np.float32)
@@ -571,7 +273,7 @@ class SpriteMazeVecEnv:
             self._t[idx] = 0
             self._ep_return[idx] = 0.0
             first = np.empty((idx.size, OBS_SIZE, OBS_SIZE), dtype=np.uint8)
-            self._draw_gray(first, self._pos[idx], self._dis_pos[idx])
+            self.renderer.draw_gray(first, self._pos[idx], self._dis_pos[idx])
             self._stack[idx] = first[:, None]
             obs = final_obs.copy()
             obs[idx] = self._stack[idx]
@@ -594,7 +296,7 @@ class SpriteMazeVecEnv:
     def rgb(self) -> np.ndarray:
         """uint8 (N, 3, 160, 160): colour render of the latest frame (= obs[:, -1])."""
         self._check_open()
-        return self._render_rgb(self._pos, self._dis_pos)
+        return self.renderer.render_rgb(self._pos, self._dis_pos)
 
     def distractor_positions(self) -> np.ndarray:
         """int64 (N, K, 2): top-left (y, x) pixel of each distractor in the 84x84 picture."""
@@ -649,9 +351,7 @@ class SpriteMazeVecEnv:
         mine = self.settings()
         theirs = state.get("settings")
         if theirs != mine:
-            diff = sorted(
-                key for key in set(mine) | set(theirs or {}) if (theirs or {}).get(key) != mine.get(key)
-            )
+            diff = sorted(key for key in set(mine) | set(theirs or {}) if (theirs or {}).get(key) != mine.get(key))
             raise ValueError(f"state was saved from an env with different settings: {diff}")
         n, k = self.num_envs, self.num_distractors
         expected = {
@@ -742,7 +442,7 @@ class SpriteMazeEnv(gymnasium.Env):
         if self.render_mode is None:
             return None
         if self._terminal_view is not None:
-            img = self.vec._render_rgb(*self._terminal_view)
+            img = self.vec.renderer.render_rgb(*self._terminal_view)
         else:
             img = self.vec.rgb()
         return np.ascontiguousarray(img[0].transpose(1, 2, 0))
@@ -764,7 +464,4 @@ def register_sprite_maze() -> None:
     """
     if ENV_ID in gymnasium.registry:
         return
-    gymnasium.register(id=ENV_ID, entry_point="partaware.maze:SpriteMazeEnv")
-
-
-register_sprite_maze()
+    gymnasium.register(id=ENV_ID, entry_point="partaware.envs.maze:SpriteMazeEnv")

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .metrics import METRICS_FILE, read_jsonl
+from ..metrics import METRICS_FILE, read_jsonl
 
 
 def _matplotlib():
@@ -20,12 +20,19 @@ def _matplotlib():
     return plt
 
 
-def attention_figure(path: Path, out: Path, num_frames: int = 4, code_n: int | None = None, warmup: int = 60,
-                     seed: int = 0, device: str = "cpu") -> dict[str, Any]:
+def attention_figure(
+    path: Path,
+    out: Path,
+    num_frames: int = 4,
+    code_n: int | None = None,
+    warmup: int = 60,
+    seed: int = 0,
+    device: str = "cpu",
+) -> dict[str, Any]:
     """Play the checkpoint's agent, pick ``num_frames`` frames, and draw for each: the frame, the
     attention map alpha over it, and the code z (top-n cells). Returns what was drawn."""
-    from .bonus.attention import AttentionIDM, soft_code, top_n_code
-    from .checkpoint import CheckpointError
+    from ..bonus.attention import AttentionIDM, soft_code, top_n_code
+    from ..checkpoint import CheckpointError
     from .pretrain import agent_frames, load_agent
 
     dev = torch.device(device)
@@ -38,8 +45,11 @@ def attention_figure(path: Path, out: Path, num_frames: int = 4, code_n: int | N
     idm.eval()
     with_rgb = True  # the figure shows RGB frames; every env here can render them
     frames = []
-    for i, step in enumerate(agent_frames(cfg, state["policy"], steps=warmup + num_frames * 15, num_envs=1,
-                                          with_rgb=with_rgb, seed=seed, device=dev)):
+    for i, step in enumerate(
+        agent_frames(
+            cfg, state["policy"], steps=warmup + num_frames * 15, num_envs=1, with_rgb=with_rgb, seed=seed, device=dev
+        )
+    ):
         if i >= warmup and (i - warmup) % 15 == 0:
             frames.append((step["next_obs"][0], step["next_rgb"][0]))
     gray = torch.from_numpy(np.stack([f[0][-1:] for f in frames]))

@@ -42,7 +42,7 @@ class Rollout:
         return self.obs[1:, :, -1:]
 
     @classmethod
-    def allocate(cls, num_steps: int, num_envs: int, with_rgb: bool, device: torch.device) -> "Rollout":
+    def allocate(cls, num_steps: int, num_envs: int, with_rgb: bool, device: torch.device) -> Rollout:
         def zeros(*shape: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
             return torch.zeros(shape, dtype=dtype, device=device)
 
@@ -78,12 +78,13 @@ class Batch:
     int_values: torch.Tensor
     index: torch.Tensor
 
-    def __getitem__(self, idx: torch.Tensor) -> "Batch":
+    def __getitem__(self, idx: torch.Tensor) -> Batch:
         return Batch(**{k: v[idx] for k, v in self.__dict__.items()})
 
 
-def minibatches(batch_size: int, num_minibatches: int, device: torch.device,
-                generator: torch.Generator | None = None) -> Iterator[torch.Tensor]:
+def minibatches(
+    batch_size: int, num_minibatches: int, device: torch.device, generator: torch.Generator | None = None
+) -> Iterator[torch.Tensor]:
     """A random permutation of range(batch_size), in ``num_minibatches`` equal chunks."""
     perm = torch.randperm(batch_size, generator=generator).to(device)
     yield from perm.chunk(num_minibatches)

@@ -8,16 +8,13 @@ import torch
 from torch import nn
 from torch.distributions import Categorical
 
-from .config import TrainConfig
+from ..config import TrainConfig
+from ..errors import NonFiniteError
 from .networks import PolicyNet, pass_size
 from .storage import Batch
 
 #: samples per forward/backward inside a PPO minibatch, (CPU, GPU); gradients are accumulated
 PPO_CHUNK = (256, 1024)
-
-
-class NonFiniteError(FloatingPointError):
-    """A loss, gradient, bonus or policy output became NaN/inf; the run stops after saving a checkpoint."""
 
 
 @torch.no_grad()
@@ -58,13 +55,19 @@ def ppo_losses(policy: PolicyNet, mb: Batch, cfg: TrainConfig) -> dict[str, torc
         approx_kl = ((ratio - 1) - log_ratio).mean()
         clipfrac = ((ratio - 1).abs() > cfg.clip_coef).float().mean()
     return {
-        "loss": loss, "pg_loss": pg_loss, "ext_v_loss": ext_v_loss, "int_v_loss": int_v_loss,
-        "entropy": entropy, "approx_kl": approx_kl, "clipfrac": clipfrac,
+        "loss": loss,
+        "pg_loss": pg_loss,
+        "ext_v_loss": ext_v_loss,
+        "int_v_loss": int_v_loss,
+        "entropy": entropy,
+        "approx_kl": approx_kl,
+        "clipfrac": clipfrac,
     }
 
 
-def ppo_step(policy: PolicyNet, optimizer: torch.optim.Optimizer, mb: Batch, cfg: TrainConfig,
-             chunk: int | None = None) -> dict[str, torch.Tensor]:
+def ppo_step(
+    policy: PolicyNet, optimizer: torch.optim.Optimizer, mb: Batch, cfg: TrainConfig, chunk: int | None = None
+) -> dict[str, torch.Tensor]:
     """One gradient step of the policy on a minibatch. Returns the detached loss terms.
 
     The minibatch's gradient is accumulated over chunks of ``chunk`` samples, each chunk's mean loss

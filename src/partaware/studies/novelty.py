@@ -28,19 +28,18 @@ import dataclasses
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
 
-from .bonus.attention import AttentionIDM
-from .bonus.registry import make_bonus
-from .bonus.rnd import SCORE_CHUNK
-from .config import TrainConfig, resolve
-from .networks import pass_size
-from .stats import mean_ci, roc_auc
+from ..bonus.attention import AttentionIDM
+from ..bonus.registry import make_bonus
+from ..config import TrainConfig, resolve
+from ..stats import mean_ci, roc_auc
 
 #: side of the code grid (the IDM's 7x7 map) over the 84x84 frame
 GRID = 7
@@ -62,11 +61,11 @@ class Transitions:
     def __len__(self) -> int:
         return self.actions.shape[0]
 
-    def __getitem__(self, index: torch.Tensor) -> "Transitions":
+    def __getitem__(self, index: torch.Tensor) -> Transitions:
         return Transitions(**{k: v[index] for k, v in self.__dict__.items()})
 
     @staticmethod
-    def cat(parts: list["Transitions"]) -> "Transitions":
+    def cat(parts: list[Transitions]) -> Transitions:
         return Transitions(**{k: torch.cat([getattr(p, k) for p in parts]) for k in parts[0].__dict__})
 
 
@@ -87,8 +86,15 @@ def _idm_view(stack: np.ndarray, rgb: np.ndarray | None) -> np.ndarray:
     return rgb if rgb is not None else stack[:, -1:]
 
 
-def _kept(obs: np.ndarray, view: np.ndarray, next_view: np.ndarray, actions: np.ndarray, done: np.ndarray,
-          position: np.ndarray, room: np.ndarray) -> Transitions:
+def _kept(
+    obs: np.ndarray,
+    view: np.ndarray,
+    next_view: np.ndarray,
+    actions: np.ndarray,
+    done: np.ndarray,
+    position: np.ndarray,
+    room: np.ndarray,
+) -> Transitions:
     """One step of N envs as transitions, without those that ended an episode (their s_{t+1} is a
     reset frame the action did not cause)."""
     keep = ~done
@@ -102,8 +108,9 @@ def _kept(obs: np.ndarray, view: np.ndarray, next_view: np.ndarray, actions: np.
     )
 
 
-def collect_maze(seed: int, num: int, idm_input: str, num_envs: int = 32, walk: int = 16,
-                 maze_size: int = 10) -> tuple[Transitions, int]:
+def collect_maze(
+    seed: int, num: int, idm_input: str, num_envs: int = 32, walk: int = 16, maze_size: int = 10
+) -> tuple[Transitions, int]:
     """SpriteMaze transitions covering every cell: every ``walk`` steps all agents are put on uniformly
     random cells (through the env's saved state), then take uniformly random actions. Transitions
     that end an episode (the goal, or the step cap) are dropped: their s_{t+1} is a reset frame.
@@ -112,7 +119,7 @@ def collect_maze(seed: int, num: int, idm_input: str, num_envs: int = 32, walk: 
     positions share a code cell with familiar ones (the split the report needs); the default
     training maze (7x7) has cells that coincide with the code grid.
     """
-    from .maze import SpriteMazeVecEnv
+    from ..envs.maze import SpriteMazeVecEnv
 
     env = SpriteMazeVecEnv(num_envs, maze_size=maze_size, max_episode_steps=10**6, layout_seed=seed)
     rng = np.random.default_rng(seed)
@@ -134,8 +141,11 @@ def collect_maze(seed: int, num: int, idm_input: str, num_envs: int = 32, walk: 
             next_view = _idm_view(obs, env.rgb() if with_rgb else None)
             cell = info["position"]  # (row, col) maze cell -> the sprite's centre pixel
             position = np.stack([centre[cell[:, 0]], centre[cell[:, 1]]], 1)
-            parts.append(_kept(obs, view, next_view, actions, terminated | truncated, position,
-                               np.zeros(num_envs, dtype=np.int64)))
+            parts.append(
+                _kept(
+                    obs, view, next_view, actions, terminated | truncated, position, np.zeros(num_envs, dtype=np.int64)
+                )
+            )
             collected += len(parts[-1])
             view = next_view
     env.close()
@@ -145,7 +155,7 @@ def collect_maze(seed: int, num: int, idm_input: str, num_envs: int = 32, walk: 
 def collect_atari(game: str, seed: int, num: int, idm_input: str, num_envs: int = 8) -> tuple[Transitions, int]:
     """Random-policy transitions of an ALE game, the agent's position read from RAM (atari_ram.py), and
     the game's number of actions."""
-    from .atari_ram import RamAtariVecEnv
+    from ..envs.atari_ram import RamAtariVecEnv
 
     env = RamAtariVecEnv(game, num_envs, with_rgb=idm_input == "rgb160")
     rng = np.random.default_rng(seed)
@@ -187,8 +197,9 @@ def split_by_position(data: Transitions, split_x: float | None, held_out: int, s
     novel = novel[torch.randperm(novel.numel(), generator=gen)]
     held_out = min(held_out, familiar.numel() // 3, novel.numel())
     if held_out < 10:
-        raise ValueError(f"split at x={split_x:.1f} leaves too few familiar ({familiar.numel()}) or novel "
-                         f"({novel.numel()}) states")
+        raise ValueError(
+            f"split at x={split_x:.1f} leaves too few familiar ({familiar.numel()}) or novel ({novel.numel()}) states"
+        )
     train, fam = data[familiar[held_out:]], data[familiar[:held_out]]
     nov = data[novel[:held_out]]
     seen = set(zip(train.room.tolist(), code_cell(train.position).tolist()))
@@ -231,24 +242,35 @@ class Settings:
     seeds: tuple[int, ...]
 
 
-QUICK = Settings(transitions=5_000, held_out=500, idm_steps=250, idm_batch=64, predictor_steps=300,
-                 predictor_batch=64, evals=3, seeds=(1, 2))
-FULL = Settings(transitions=16_000, held_out=1_500, idm_steps=600, idm_batch=64, predictor_steps=1_000,
-                predictor_batch=64, evals=5, seeds=(1, 2, 3))
+QUICK = Settings(
+    transitions=5_000,
+    held_out=500,
+    idm_steps=250,
+    idm_batch=64,
+    predictor_steps=300,
+    predictor_batch=64,
+    evals=3,
+    seeds=(1, 2),
+)
+FULL = Settings(
+    transitions=16_000,
+    held_out=1_500,
+    idm_steps=600,
+    idm_batch=64,
+    predictor_steps=1_000,
+    predictor_batch=64,
+    evals=5,
+    seeds=(1, 2, 3),
+)
 
 
 def _score(bonus: Any, frames: torch.Tensor, codes: torch.Tensor | None) -> np.ndarray:
-    chunk = pass_size(bonus.device, *SCORE_CHUNK)
-    out = []
-    with torch.no_grad():
-        for i in range(0, frames.shape[0], chunk):
-            code = None if codes is None else codes[i:i + chunk]
-            out.append(bonus.errors(*bonus.net_input(frames[i:i + chunk], code)))
-    return torch.cat(out).numpy()
+    return bonus.score_frames(frames, codes).cpu().numpy()
 
 
-def train_idm(data: Transitions, num_actions: int, idm_input: str, steps: int, batch: int, lr: float,
-              seed: int) -> tuple[AttentionIDM, list[dict[str, float]]]:
+def train_idm(
+    data: Transitions, num_actions: int, idm_input: str, steps: int, batch: int, lr: float, seed: int
+) -> tuple[AttentionIDM, list[dict[str, float]]]:
     """The IDM of Eq. 8-12 on familiar transitions, Adam at the trainer's IDM learning rate."""
     torch.manual_seed(seed)
     idm = AttentionIDM(num_actions, idm_input)
@@ -276,8 +298,9 @@ def attention_hits(idm: AttentionIDM, data: Transitions) -> float:
     return float((((arg // GRID - true // GRID).abs() <= 1) & ((arg % GRID - true % GRID).abs() <= 1)).float().mean())
 
 
-def run_variant(variant: Variant, split: Split, idm: AttentionIDM, num_actions: int, cfg: TrainConfig,
-                settings: Settings, seed: int) -> dict[str, Any]:
+def run_variant(
+    variant: Variant, split: Split, idm: AttentionIDM, num_actions: int, cfg: TrainConfig, settings: Settings, seed: int
+) -> dict[str, Any]:
     """Fresh target/predictor for one variant; statistics and training on familiar states only."""
     torch.manual_seed(seed)
     vcfg = dataclasses.replace(cfg, bonus=variant.bonus, code_n=variant.code_n)
@@ -289,12 +312,11 @@ def run_variant(variant: Variant, split: Split, idm: AttentionIDM, num_actions: 
     def codes(d: Transitions) -> torch.Tensor | None:
         if variant.oracle:
             return oracle_code(d.position)
-        return bonus.compute_codes(d.idm_next) if hasattr(bonus, "idm") else None
+        return bonus.extra_input(d.idm_next)
 
+    # The IDM is frozen here, so each split's codes are computed once and reused.
     train_codes, fam_codes, nov_codes = codes(split.train), codes(split.familiar), codes(split.novel)
-    bonus.obs_norm.update(split.train.frames)  # the input statistics see familiar states only
-    if train_codes is not None:
-        bonus.code_norm.update(train_codes)
+    bonus.observe_frames(split.train.frames, train_codes)  # the input statistics see familiar states only
 
     gen = torch.Generator().manual_seed(seed + 1)
     eval_every = max(1, settings.predictor_steps // settings.evals)
@@ -303,34 +325,44 @@ def run_variant(variant: Variant, split: Split, idm: AttentionIDM, num_actions: 
     started = time.perf_counter()
     for step in range(1, settings.predictor_steps + 1):
         idx = torch.randint(len(split.train), (settings.predictor_batch,), generator=gen)
-        loss = bonus.errors(*bonus.net_input(split.train.frames[idx],
-                                             None if train_codes is None else train_codes[idx])).mean()
-        bonus.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        bonus.optimizer.step()
-        losses.append(loss.item())
+        step_loss = bonus.train_frames(split.train.frames[idx], None if train_codes is None else train_codes[idx])
+        losses.append(step_loss["rnd_loss"])
         if step % eval_every == 0 or step == settings.predictor_steps:
             fam, nov = _score(bonus, split.familiar.frames, fam_codes), _score(bonus, split.novel.frames, nov_codes)
             curve.append({"step": step, "loss": float(np.mean(losses[-eval_every:])), "auc": roc_auc(nov, fam)})
     never = split.never_seen.numpy()
     return {
-        "variant": variant.name, "seed": seed,
-        "auc": roc_auc(nov, fam), "ratio": float(nov.mean() / max(fam.mean(), 1e-12)),
-        "auc_never_seen": roc_auc(nov[never], fam), "auc_shared": roc_auc(nov[~never], fam),
-        "bonus_familiar": float(fam.mean()), "bonus_novel": float(nov.mean()),
-        "curve": curve, "train_seconds": time.perf_counter() - started,
+        "variant": variant.name,
+        "seed": seed,
+        "auc": roc_auc(nov, fam),
+        "ratio": float(nov.mean() / max(fam.mean(), 1e-12)),
+        "auc_never_seen": roc_auc(nov[never], fam),
+        "auc_shared": roc_auc(nov[~never], fam),
+        "bonus_familiar": float(fam.mean()),
+        "bonus_novel": float(nov.mean()),
+        "curve": curve,
+        "train_seconds": time.perf_counter() - started,
     }
 
 
 # ---------------------------------------------------------------------------------------- runner
-def run_novelty(source: str, game: str, settings: Settings, out: Path, idm_input: str = "gray84",
-                split_x: float | None = None, variants: tuple[Variant, ...] = VARIANTS,
-                bonus_lr: float | None = None, progress: bool = True,
-                log: Callable[[str], None] = print) -> dict[str, Any]:
+def run_novelty(
+    source: str,
+    game: str,
+    settings: Settings,
+    out: Path,
+    idm_input: str = "gray84",
+    split_x: float | None = None,
+    variants: tuple[Variant, ...] = VARIANTS,
+    bonus_lr: float | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
     """The whole experiment over ``settings.seeds``; writes novelty.json, novelty.md and novelty.png."""
     out.mkdir(parents=True, exist_ok=True)
-    cfg = resolve(TrainConfig(game=game if source == "atari" else "SpriteMaze", idm_input=idm_input,
-                              progress=False, device="cpu"))
+    cfg = resolve(
+        TrainConfig(game=game if source == "atari" else "SpriteMaze", idm_input=idm_input, progress=False, device="cpu")
+    )
     if bonus_lr is not None:
         cfg = dataclasses.replace(cfg, bonus_lr=bonus_lr)
     if source == "maze" and split_x is None:
@@ -341,8 +373,7 @@ def run_novelty(source: str, game: str, settings: Settings, out: Path, idm_input
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(settings.seeds) * len(variants), desc=f"novelty {source}", unit="run",
-                   dynamic_ncols=True)
+        bar = tqdm(total=len(settings.seeds) * len(variants), desc=f"novelty {source}", unit="run", dynamic_ncols=True)
     started = time.perf_counter()
     for seed in settings.seeds:
         t0 = time.perf_counter()
@@ -351,21 +382,32 @@ def run_novelty(source: str, game: str, settings: Settings, out: Path, idm_input
         else:
             data, num_actions = collect_atari(game, seed, settings.transitions, idm_input)
         split = split_by_position(data, split_x, settings.held_out, seed)
-        idm, idm_curve = train_idm(split.train, num_actions, idm_input, settings.idm_steps, settings.idm_batch,
-                                   cfg.idm_lr, seed)
+        idm, idm_curve = train_idm(
+            split.train, num_actions, idm_input, settings.idm_steps, settings.idm_batch, cfg.idm_lr, seed
+        )
         with torch.no_grad():
             held_loss, held_acc = idm.loss(split.familiar.idm_prev, split.familiar.idm_next, split.familiar.actions)
-        seeds_info.append({
-            "seed": seed, "split_x": split.split_x, "train": len(split.train), "familiar": len(split.familiar),
-            "novel": len(split.novel), "novel_never_seen": int(split.never_seen.sum()),
-            "idm_heldout_acc": held_acc.item(), "idm_heldout_loss": held_loss.item(),
-            "attention_hit_familiar": attention_hits(idm, split.familiar),
-            "attention_hit_novel": attention_hits(idm, split.novel),
-            "idm_curve": idm_curve, "data_and_idm_seconds": time.perf_counter() - t0,
-        })
-        log(f"seed {seed}: {len(split.train)} familiar training states, IDM held-out accuracy "
+        seeds_info.append(
+            {
+                "seed": seed,
+                "split_x": split.split_x,
+                "train": len(split.train),
+                "familiar": len(split.familiar),
+                "novel": len(split.novel),
+                "novel_never_seen": int(split.never_seen.sum()),
+                "idm_heldout_acc": held_acc.item(),
+                "idm_heldout_loss": held_loss.item(),
+                "attention_hit_familiar": attention_hits(idm, split.familiar),
+                "attention_hit_novel": attention_hits(idm, split.novel),
+                "idm_curve": idm_curve,
+                "data_and_idm_seconds": time.perf_counter() - t0,
+            }
+        )
+        log(
+            f"seed {seed}: {len(split.train)} familiar training states, IDM held-out accuracy "
             f"{held_acc.item():.2f}, attention on the agent (within one cell) familiar "
-            f"{seeds_info[-1]['attention_hit_familiar']:.2f} / novel {seeds_info[-1]['attention_hit_novel']:.2f}")
+            f"{seeds_info[-1]['attention_hit_familiar']:.2f} / novel {seeds_info[-1]['attention_hit_novel']:.2f}"
+        )
         for variant in variants:
             rows.append(run_variant(variant, split, idm, num_actions, cfg, settings, seed))
             if bar is not None:
@@ -374,9 +416,15 @@ def run_novelty(source: str, game: str, settings: Settings, out: Path, idm_input
     if bar is not None:
         bar.close()
     result = {
-        "source": source, "game": game if source == "atari" else "SpriteMaze (10x10)", "idm_input": idm_input,
-        "settings": dataclasses.asdict(settings), "bonus_lr": cfg.bonus_lr, "idm_lr": cfg.idm_lr,
-        "seconds": time.perf_counter() - started, "seeds": seeds_info, "runs": rows,
+        "source": source,
+        "game": game if source == "atari" else "SpriteMaze (10x10)",
+        "idm_input": idm_input,
+        "settings": dataclasses.asdict(settings),
+        "bonus_lr": cfg.bonus_lr,
+        "idm_lr": cfg.idm_lr,
+        "seconds": time.perf_counter() - started,
+        "seeds": seeds_info,
+        "runs": rows,
         "table": summarise(rows, variants),
     }
     (out / "novelty.json").write_text(json.dumps(result, indent=2) + "\n")
@@ -425,16 +473,24 @@ def markdown_table(result: dict[str, Any]) -> str:
         "|---|---|---|---|---|---|",
     ]
     for e in result["table"]:
-        lines.append(f"| {e['variant']} | {_fmt(e['auc'], e['auc_ci'])} | "
-                     f"{_fmt(e['auc_never_seen'], e['auc_never_seen_ci'])} | "
-                     f"{_fmt(e['auc_shared'], e['auc_shared_ci'])} | {_fmt(e['ratio'], e['ratio_ci'])} "
-                     f"| {e['auc_last_half_gain']:+.3f} |")
+        lines.append(
+            f"| {e['variant']} | {_fmt(e['auc'], e['auc_ci'])} | "
+            f"{_fmt(e['auc_never_seen'], e['auc_never_seen_ci'])} | "
+            f"{_fmt(e['auc_shared'], e['auc_shared_ci'])} | {_fmt(e['ratio'], e['ratio_ci'])} "
+            f"| {e['auc_last_half_gain']:+.3f} |"
+        )
     info = result["seeds"]
-    lines += ["", "Per seed: " + "; ".join(
-        f"seed {i['seed']}: {i['train']} train / {i['familiar']} familiar / {i['novel']} novel "
-        f"({i['novel_never_seen']} in never-seen cells), IDM acc {i['idm_heldout_acc']:.2f}, "
-        f"attention on agent {i['attention_hit_familiar']:.2f}/{i['attention_hit_novel']:.2f}" for i in info),
-        f"Runtime {result['seconds']:.0f} s."]
+    lines += [
+        "",
+        "Per seed: "
+        + "; ".join(
+            f"seed {i['seed']}: {i['train']} train / {i['familiar']} familiar / {i['novel']} novel "
+            f"({i['novel_never_seen']} in never-seen cells), IDM acc {i['idm_heldout_acc']:.2f}, "
+            f"attention on agent {i['attention_hit_familiar']:.2f}/{i['attention_hit_novel']:.2f}"
+            for i in info
+        ),
+        f"Runtime {result['seconds']:.0f} s.",
+    ]
     return "\n".join(lines)
 
 
@@ -450,8 +506,14 @@ def plot_novelty(result: dict[str, Any], path: Path) -> None:
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.2))
     names = [e["variant"] for e in table]
     xs = np.arange(len(names))
-    ax.bar(xs, [e["auc"] for e in table], yerr=[0 if math.isnan(e["auc_ci"]) else e["auc_ci"] for e in table],
-           color="#8cb4d9", capsize=3, label="all novel")
+    ax.bar(
+        xs,
+        [e["auc"] for e in table],
+        yerr=[0 if math.isnan(e["auc_ci"]) else e["auc_ci"] for e in table],
+        color="#8cb4d9",
+        capsize=3,
+        label="all novel",
+    )
     ax.plot(xs, [e["auc_never_seen"] for e in table], "v", color="#c0392b", label="never-seen cell")
     ax.plot(xs, [e["auc_shared"] for e in table], "^", color="#27ae60", label="shared cell")
     ax.axhline(0.5, color="gray", lw=0.8, ls="--")

@@ -1,87 +1,16 @@
-"""Environments: the only module that knows ALE.
-
-Every environment the trainer sees follows :class:`VecEnv`: a batch of ``N`` environments stepped
-together, same-step autoreset (the observation returned on the step that ends an episode is already the
-first of the next one; the last one is in ``info["final_obs"]``), observations as a uint8 stack of four
-84x84 gray frames, and, when the attention IDM asks for it, a uint8 160x160 RGB frame of the newest
-step. Raw game scores come back as rewards; the learner clips them (protocol.md).
-"""
+"""ale-py's C++ ``AtariVectorEnv`` with the paper's protocol: the only module that builds ALE's vector env."""
 
 from __future__ import annotations
 
-import re
-from typing import Any, Protocol
+from typing import Any
 
 import cv2
 import numpy as np
 
+from ..config import TrainConfig
+from ..games import resolve_game
+
 cv2.setNumThreads(1)  # one small image at a time: a thread pool only competes with ALE's threads
-
-from .config import ConfigError, TrainConfig
-
-#: The paper's six games (Section V-A) by short name -> ALE ROM id.
-PAPER_GAMES = {
-    "Seaquest": "seaquest",
-    "Qbert": "qbert",
-    "Zaxxon": "zaxxon",
-    "Hero": "hero",
-    "Solaris": "solaris",
-    "MontezumaRevenge": "montezuma_revenge",
-}
-SYNTHETIC_GAMES = ("SpriteMaze",)
-
-
-class VecEnv(Protocol):
-    """The vector-environment interface of the trainer (ALE, SpriteMaze and the tests' fake env)."""
-
-    num_envs: int
-    num_actions: int
-    provides_rgb: bool
-
-    def reset(self, seed: int) -> np.ndarray:
-        """Reset every env, seeded from ``seed`` (ALE: env ``i`` gets ``seed + i``). Returns obs uint8 (N, 4, 84, 84)."""
-        ...
-
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
-        """Returns obs (N,4,84,84) uint8, raw reward (N,) float32, terminated (N,), truncated (N,), info."""
-        ...
-
-    def rgb(self) -> np.ndarray:
-        """The newest frame as uint8 (N, 3, 160, 160) RGB; only when ``provides_rgb``."""
-        ...
-
-    def settings(self) -> dict[str, Any]:
-        """Every setting that decides the environment's behaviour, resolved, JSON-serialisable."""
-        ...
-
-    def close(self) -> None: ...
-
-
-def _camel_to_snake(name: str) -> str:
-    return re.sub(r"(?<!^)(?=[A-Z])", "_", name).lower()
-
-
-def resolve_game(game: str) -> str:
-    """Map a short name (``Seaquest``), an id (``ALE/Seaquest-v5``) or a ROM id to the ALE ROM id.
-
-    Raises :class:`ConfigError` naming the paper's games when the ROM does not exist.
-    """
-    from ale_py import roms
-
-    name = game.removeprefix("ALE/")
-    name = re.sub(r"-v\d+$", "", name)
-    rom = PAPER_GAMES.get(name) or (name if name.islower() else _camel_to_snake(name))
-    if rom not in roms.get_all_rom_ids():
-        raise ConfigError(
-            f"unknown game {game!r}: use one of {', '.join(PAPER_GAMES)}, SpriteMaze, or an ALE/<Name>-v5 id"
-        )
-    return rom
-
-
-def check_game(game: str) -> None:
-    """Validate a game name without building anything (used before a run directory is created)."""
-    if game not in SYNTHETIC_GAMES:
-        resolve_game(game)
 
 
 class AtariVecEnv:
@@ -131,10 +60,15 @@ class AtariVecEnv:
     def settings(self) -> dict[str, Any]:
         import ale_py
 
-        out = dict(self._settings, backend="ale_py.vector_env.AtariVectorEnv",
-                   ale_py_version=ale_py.__version__, observation="4x84x84 gray uint8",
-                   rgb_for_idm=self.provides_rgb, sticky_variant="ALE per-frame repeat_action_probability",
-                   action_meanings=self.action_meanings)
+        out = dict(
+            self._settings,
+            backend="ale_py.vector_env.AtariVectorEnv",
+            ale_py_version=ale_py.__version__,
+            observation="4x84x84 gray uint8",
+            rgb_for_idm=self.provides_rgb,
+            sticky_variant="ALE per-frame repeat_action_probability",
+            action_meanings=self.action_meanings,
+        )
         if self.provides_rgb:
             out["gray_from_rgb"] = "0.299R+0.587G+0.114B, OpenCV area resize 210x160->84x84"
         return out
@@ -186,17 +120,3 @@ class AtariVecEnv:
 
     def close(self) -> None:
         self._env.close()
-
-
-def make_env(cfg: TrainConfig, with_rgb: bool = False) -> VecEnv:
-    """Build the vector env a config asks for."""
-    if cfg.game == "SpriteMaze":
-        from .maze import SpriteMazeVecEnv
-
-        return SpriteMazeVecEnv(num_envs=cfg.num_envs, maze_size=cfg.maze_size, max_episode_steps=cfg.max_episode_steps)
-    if cfg.env_backend == "ram":
-        from .atari_ram import RamAtariVecEnv
-
-        return RamAtariVecEnv(cfg.game, cfg.num_envs, with_rgb=with_rgb, sticky_action_prob=cfg.sticky_action_prob,
-                              frame_skip=cfg.frame_skip, max_episode_steps=cfg.max_episode_steps)
-    return AtariVecEnv(cfg, with_rgb=with_rgb)

@@ -16,14 +16,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from .bonus.attention import AttentionIDM
-from .checkpoint import CheckpointError, load_any, load_file
-from .config import TrainConfig
-from .envs import make_env
-from .networks import PolicyNet
-from .ppo import act
-
-PRETRAINED_FORMAT = "partaware-pretrained-idm-1"
+from ..agent.networks import PolicyNet
+from ..agent.ppo import act
+from ..bonus.attention import AttentionIDM
+from ..bonus.pretrained import PRETRAINED_FORMAT, load_pretrained_idm, save_pretrained  # noqa: F401 (re-exported)
+from ..checkpoint import CheckpointError, load_any
+from ..config import TrainConfig
+from ..envs import make_env
 
 
 def load_agent(path: Path, device: torch.device) -> tuple[TrainConfig, dict[str, Any], Path]:
@@ -35,8 +34,15 @@ def load_agent(path: Path, device: torch.device) -> tuple[TrainConfig, dict[str,
 
 
 @torch.no_grad()
-def agent_frames(cfg: TrainConfig, policy_state: dict[str, Any], steps: int, num_envs: int, with_rgb: bool,
-                 seed: int, device: torch.device) -> Iterator[dict[str, np.ndarray]]:
+def agent_frames(
+    cfg: TrainConfig,
+    policy_state: dict[str, Any],
+    steps: int,
+    num_envs: int,
+    with_rgb: bool,
+    seed: int,
+    device: torch.device,
+) -> Iterator[dict[str, np.ndarray]]:
     """Roll out a trained policy (sampling its actions); yields per step, for all envs:
     obs (N,4,84,84), rgb (N,3,160,160) or None, action (N,), done (N,) of that step, and next obs/rgb."""
     env_cfg = dataclasses.replace(cfg, num_envs=num_envs)
@@ -52,26 +58,42 @@ def agent_frames(cfg: TrainConfig, policy_state: dict[str, Any], steps: int, num
             action = action.cpu().numpy()
             next_obs, _, terminated, truncated, _ = env.step(action)
             next_rgb = env.rgb().copy() if with_rgb else None
-            yield {"obs": obs, "rgb": rgb, "action": action, "done": terminated | truncated,
-                   "next_obs": next_obs, "next_rgb": next_rgb}
+            yield {
+                "obs": obs,
+                "rgb": rgb,
+                "action": action,
+                "done": terminated | truncated,
+                "next_obs": next_obs,
+                "next_rgb": next_rgb,
+            }
             obs, rgb = next_obs, next_rgb
     finally:
         env.close()
 
 
-def gather_transitions(cfg: TrainConfig, policy_state: dict[str, Any], idm_input: str, num_transitions: int,
-                       num_envs: int, seed: int, device: torch.device) -> dict[str, torch.Tensor]:
+def gather_transitions(
+    cfg: TrainConfig,
+    policy_state: dict[str, Any],
+    idm_input: str,
+    num_transitions: int,
+    num_envs: int,
+    seed: int,
+    device: torch.device,
+) -> dict[str, torch.Tensor]:
     """(o_t, a_t, o_{t+1}) triples of the IDM's input kind, without episode-crossing steps."""
     with_rgb = idm_input == "rgb160"
     o_t, acts, o_next = [], [], []
     kept = 0
-    for step in agent_frames(cfg, policy_state, steps=10**9, num_envs=num_envs, with_rgb=with_rgb,
-                             seed=seed, device=device):
+    for step in agent_frames(
+        cfg, policy_state, steps=10**9, num_envs=num_envs, with_rgb=with_rgb, seed=seed, device=device
+    ):
         valid = ~step["done"]
         if with_rgb:
-            o_t.append(step["rgb"][valid]); o_next.append(step["next_rgb"][valid])
+            o_t.append(step["rgb"][valid])
+            o_next.append(step["next_rgb"][valid])
         else:
-            o_t.append(step["obs"][valid][:, -1:]); o_next.append(step["next_obs"][valid][:, -1:])
+            o_t.append(step["obs"][valid][:, -1:])
+            o_next.append(step["next_obs"][valid][:, -1:])
         acts.append(step["action"][valid])
         kept += int(valid.sum())
         if kept >= num_transitions:
@@ -80,8 +102,17 @@ def gather_transitions(cfg: TrainConfig, policy_state: dict[str, Any], idm_input
     return {"obs": cat(o_t), "actions": cat(acts).long(), "next_obs": cat(o_next)}
 
 
-def train_idm(idm: AttentionIDM, data: dict[str, torch.Tensor], epochs: int, lr: float, batch_size: int,
-              device: torch.device, holdout: float = 0.1, seed: int = 0, progress: bool = True) -> dict[str, float]:
+def train_idm(
+    idm: AttentionIDM,
+    data: dict[str, torch.Tensor],
+    epochs: int,
+    lr: float,
+    batch_size: int,
+    device: torch.device,
+    holdout: float = 0.1,
+    seed: int = 0,
+    progress: bool = True,
+) -> dict[str, float]:
     """Adam on the IDM cross-entropy; returns train loss and held-out accuracy."""
     g = torch.Generator().manual_seed(seed)
     n = data["actions"].shape[0]
@@ -105,21 +136,3 @@ def train_idm(idm: AttentionIDM, data: dict[str, torch.Tensor], epochs: int, lr:
     with torch.no_grad():
         accs = [idm.loss(*take(part))[1].item() * len(part) for part in test.split(1024)]
     return {"train_loss": loss.item(), "heldout_accuracy": sum(accs) / n_test, "transitions": n}
-
-
-def save_pretrained(idm: AttentionIDM, path: Path, meta: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"format": PRETRAINED_FORMAT, "idm": idm.state_dict(), "input_kind": idm.input_kind,
-                "num_actions": idm.num_actions, **meta}, path)
-
-
-def load_pretrained_idm(idm: AttentionIDM, path: str | Path, num_actions: int) -> dict[str, Any]:
-    """Load a ``pretrain-idm`` file into ``idm`` after checking it fits (weights_only load)."""
-    state = load_file(Path(path))
-    if state.get("format") != PRETRAINED_FORMAT:
-        raise CheckpointError(f"{path}: not a pretrained IDM (make one with `partaware pretrain-idm`)")
-    if state["input_kind"] != idm.input_kind or state["num_actions"] != num_actions:
-        raise CheckpointError(f"{path}: IDM for input {state['input_kind']} with {state['num_actions']} actions, "
-                              f"this run needs {idm.input_kind} with {num_actions}")
-    idm.load_state_dict(state["idm"])
-    return state

@@ -108,7 +108,7 @@ class IntrinsicRewardScaler:
         """rewards: (T, N) raw bonus of one rollout -> (T, N) scaled (mean not subtracted)."""
         returns = self.filter.run(rewards)
         self.rms.update(returns.reshape(-1))
-        return (rewards / self.rms.std.to(rewards.dtype).clamp_min(1e-8))
+        return rewards / self.rms.std.to(rewards.dtype).clamp_min(1e-8)
 
     def state_dict(self) -> dict[str, dict[str, torch.Tensor]]:
         return {"filter": self.filter.state_dict(), "rms": self.rms.state_dict()}
