@@ -107,7 +107,7 @@ BAD = [
     (["--train-arg=--seed=4"], "compare sets these itself"),
     (["--train-arg=--num-minibatches=3"], "does not divide"),
     (["--train-arg=--no-such-flag"], "--train-arg: unrecognized arguments"),
-    (["--jobs", "0"], "--jobs must be >= 1"),
+    (["--jobs", "0"], "argument --jobs: must be >= 1"),
     (["--game", "NotAGame"], "unknown game"),
 ]
 

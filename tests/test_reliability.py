@@ -102,7 +102,8 @@ def test_ten_sigkills_at_random_moments_end_identical_to_the_uninterrupted_run(t
     assert episodes(run) == episodes(ref)
 
 
-def test_sigterm_checkpoints_and_exits_cleanly_then_resumes(tmp_path):
+def test_sigterm_checkpoints_and_exits_resumable_then_resumes(tmp_path):
+    """SIGTERM: a checkpoint, a message saying how to resume, and exit status 128 + 15 (not success)."""
     run = tmp_path / "run"
     proc = subprocess.Popen(
         _cli("train", *RUN, "--total-steps", str(4 * 16 * 500), "--run-dir", str(run)),
@@ -115,8 +116,8 @@ def test_sigterm_checkpoints_and_exits_cleanly_then_resumes(tmp_path):
         time.sleep(0.1)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0, err
-    assert "stopped by signal" in err and "--resume" in err
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "stopped by signal" in err and "--resume" in err and "done:" not in out
     state = load_file(checkpoint_paths(run)[-1])
     rows = _metrics(run)
     assert state["iteration"] == rows[-1]["iteration"] and state["iteration"] < 500
@@ -179,8 +180,12 @@ def test_non_finite_bonus_stops_the_run_after_a_debug_checkpoint(tiny_cfg, fake_
     tr.bonus.score = poisoned
     with pytest.raises(NonFiniteError, match=r"bonus is non-finite at step 128"):
         tr.train()
-    state = load_file(checkpoint_paths(cfg.run_dir)[-1])
-    assert state["global_step"] == 128
+    # The good checkpoint of update 1 survives and stays the one --resume picks; the state at the failure
+    # is in its own debug file.
+    good = checkpoint_paths(cfg.run_dir)
+    assert [load_file(p)["global_step"] for p in good] == [64]
+    debug = sorted((Path(cfg.run_dir) / "checkpoints").glob("debug-*.pt"))
+    assert len(debug) == 1 and load_file(debug[0])["global_step"] == 128
 
 
 def test_non_finite_policy_and_loss_name_the_quantity(tiny_cfg, fake_env_cls):
@@ -195,9 +200,40 @@ def test_non_finite_policy_and_loss_name_the_quantity(tiny_cfg, fake_env_cls):
     cfg = tiny_cfg(run_dir=cfg.run_dir + "-2")
     tr = Trainer(cfg, env=fake_env_cls(cfg.num_envs))
     tr.policy.critic_int.bias.register_hook(lambda g: g * float("nan"))  # a NaN gradient in the update
+    before = {k: v.clone() for k, v in tr.policy.state_dict().items()}
     with pytest.raises(NonFiniteError, match=r"grad_norm is nan at step 64"):
         tr.train()
-    assert load_file(checkpoint_paths(cfg.run_dir)[-1])["global_step"] == 64
+    # The check runs before the optimiser step: the first minibatch's NaN step was never applied.
+    assert all(torch.equal(before[k], v) for k, v in tr.policy.state_dict().items())
+    assert checkpoint_paths(cfg.run_dir) == []  # no good checkpoint was replaced by a NaN one
+    debug = sorted((Path(cfg.run_dir) / "checkpoints").glob("debug-*.pt"))
+    assert len(debug) == 1 and load_file(debug[0])["global_step"] == 64
+
+
+def test_nan_right_after_a_good_checkpoint_keeps_it_and_resume_continues_from_it(tmp_path, capsys, monkeypatch):
+    """Issue 16: the NaN stop used to overwrite the good checkpoint of the same update with NaN weights."""
+    run = tmp_path / "run"
+    assert main(["train", *RUN, "--total-steps", str(4 * 16 * 2), "--run-dir", str(run)]) == 0
+    good = checkpoint_paths(run)[-1]
+    good_bytes = good.read_bytes()
+    from partaware.agent import ppo
+
+    real = ppo.ppo_losses
+
+    def poisoned(policy, mb, cfg):
+        out = real(policy, mb, cfg)
+        out["loss"] = out["loss"] * float("nan")
+        return out
+
+    monkeypatch.setattr(ppo, "ppo_losses", poisoned)
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--total-steps", str(4 * 16 * 3)]) == 1
+    err = capsys.readouterr().err
+    assert "loss is nan" in err and "was not applied" in err and "Traceback" not in err
+    assert checkpoint_paths(run)[-1] == good and good.read_bytes() == good_bytes
+    monkeypatch.setattr(ppo, "ppo_losses", real)
+    assert main(["train", "--resume", str(run), "--total-steps", str(4 * 16 * 3)]) == 0
+    assert [r["iteration"] for r in _metrics(run)] == [1, 2, 3]
 
 
 def _two_runs(tmp_path, game_a="SpriteMaze", bonus_b="none"):

@@ -35,6 +35,7 @@ __all__ = [
 ]
 
 CKPT_DIR = "checkpoints"
+DEBUG_PREFIX = "debug-"
 _NAME = re.compile(r"^ckpt-(\d{8})\.pt$")
 
 
@@ -72,33 +73,63 @@ def checkpoint_paths(run_dir: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if _NAME.match(p.name))
 
 
-def save_checkpoint(run_dir: Path, iteration: int, state: dict[str, Any], keep: int) -> Path:
+def save_checkpoint(run_dir: Path, iteration: int, state: dict[str, Any], keep: int, debug: bool = False) -> Path:
+    """Write ``ckpt-<iteration>.pt`` atomically and keep the newest ``keep`` of them.
+
+    ``debug`` writes ``debug-<iteration>.pt`` instead: the state at a failure, for inspection. It never
+    replaces a good checkpoint, is never picked by ``--resume`` and does not count towards ``keep``.
+    """
     folder = Path(run_dir) / CKPT_DIR
     folder.mkdir(parents=True, exist_ok=True)
-    final = folder / f"ckpt-{iteration:08d}.pt"
+    final = folder / f"{DEBUG_PREFIX if debug else 'ckpt-'}{iteration:08d}.pt"
     tmp = final.with_suffix(".pt.tmp")
-    with open(tmp, "wb") as fh:
-        torch.save(state, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, final)
+    try:
+        with open(tmp, "wb") as fh:
+            torch.save(state, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, final)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # a full disk leaves no half-written file behind
+        raise
     fsync_dir(folder)
-    for old in checkpoint_paths(run_dir)[:-keep]:
-        old.unlink(missing_ok=True)
+    if not debug:
+        for old in checkpoint_paths(run_dir)[:-keep]:
+            old.unlink(missing_ok=True)
     return final
 
 
+def _first_line(exc: BaseException) -> str:
+    lines = str(exc).strip().splitlines()
+    return lines[0] if lines else type(exc).__name__
+
+
 def load_file(path: Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Load one checkpoint file safely. Raises :class:`CheckpointError` with the reason."""
+    """Load one checkpoint file safely. Raises :class:`CheckpointError` with the reason.
+
+    A file that is not a torch zip archive (empty, random bytes, a text file) or whose archive is broken
+    is *corrupt* (:class:`CheckpointError`, so :func:`load_latest` falls back to an older one); an intact
+    archive that the weights-only unpickler refuses holds code or foreign objects and is *untrusted*
+    (:class:`UntrustedCheckpointError`, never loaded and never skipped silently).
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            magic = fh.read(4)
+    except OSError as exc:
+        raise CheckpointError(f"{path}: unreadable: {_first_line(exc)}") from None
+    if magic != b"PK\x03\x04":  # torch.save writes a zip archive
+        what = "empty" if not magic else "not a torch checkpoint file"
+        raise CheckpointError(f"{path}: unreadable (truncated or corrupt): {what}")
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as exc:
         raise UntrustedCheckpointError(
             f"{path}: refused, it holds objects other than tensors and plain values "
-            f"(weights_only load): {str(exc).splitlines()[0]}"
+            f"(weights_only load): {_first_line(exc)}"
         ) from None
-    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
-        raise CheckpointError(f"{path}: unreadable (truncated or corrupt): {str(exc).splitlines()[0]}") from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, KeyError, IndexError) as exc:
+        raise CheckpointError(f"{path}: unreadable (truncated or corrupt): {_first_line(exc)}") from None
     if not isinstance(state, dict) or "format" not in state:
         raise CheckpointError(f"{path}: not a partaware checkpoint")
     return state
@@ -129,3 +160,12 @@ def load_any(path: Path, map_location: str | torch.device = "cpu") -> tuple[dict
     if not path.is_file():
         raise CheckpointError(f"{path}: no such run directory or checkpoint file")
     return load_file(path, map_location), path
+
+
+def load_weights(module: torch.nn.Module, weights: Any, source: Path | str, what: str) -> None:
+    """``module.load_state_dict(weights)``, with a mismatch (another architecture, a tampered file) reported
+    as one :class:`CheckpointError` line instead of torch's page of missing and unexpected keys."""
+    try:
+        module.load_state_dict(weights)
+    except (RuntimeError, KeyError, TypeError, AttributeError) as exc:
+        raise CheckpointError(f"{source}: its {what} does not fit: {_first_line(exc)}") from None

@@ -9,17 +9,18 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import re
 import shlex
-import shutil
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from . import checks
 from .config import BONUS_CHOICES, RESUME_OVERRIDES, TrainConfig, load_json, resolve, validate
 from .errors import ConfigError, UsageError, UserError
+from .fileio import write_text_atomic
+from .rundirs import check_new_run_dir, remove_run_dir
 
 
 class _Parser(argparse.ArgumentParser):
@@ -34,6 +35,64 @@ class _Parser(argparse.ArgumentParser):
 
 def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
+
+
+# -- argparse types: every option of every command is checked while parsing, before any work -------------
+def _checked(check: Any, name: str, *args: Any, convert: Any = str, type_name: str = "value") -> Any:
+    """An argparse type that converts the text, then runs a :mod:`partaware.checks` function on it."""
+
+    def parse(text: str) -> Any:
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"invalid {type_name} value: {text!r}") from None
+        try:
+            return check(name, value, *args)
+        except ConfigError as exc:
+            raise argparse.ArgumentTypeError(str(exc).removeprefix(_flag(name) + " ")) from None
+
+    parse.__name__ = type_name
+    return parse
+
+
+def _int(name: str, low: int, high: int | None = None) -> Any:
+    return _checked(checks.check_int, name, low, high, convert=int, type_name="int")
+
+
+def _float(name: str, low: float | None = None, high: float | None = None, low_open: bool = False) -> Any:
+    return _checked(checks.check_float, name, low, high, low_open, convert=float, type_name="float")
+
+
+def _seed(name: str = "seed") -> Any:
+    return _checked(checks.check_seed, name, convert=int, type_name="int")
+
+
+def _device(name: str = "device") -> Any:
+    return _checked(checks.check_device, name)
+
+
+def _out_file(name: str, *suffixes: str) -> Any:
+    return _checked(checks.check_output_file, name, suffixes)
+
+
+def _out_dir(name: str) -> Any:
+    return _checked(checks.check_output_dir, name)
+
+
+def _game(text: str) -> str:
+    from .games import check_game
+
+    try:
+        check_game(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def _existing(text: str) -> str:
+    if not Path(text).exists():
+        raise argparse.ArgumentTypeError(f"{text}: no such run directory or checkpoint file")
+    return text
 
 
 def _add_config_flags(parser: argparse.ArgumentParser) -> None:
@@ -81,33 +140,41 @@ def build_parser() -> argparse.ArgumentParser:
         help="draw frames, attention maps and codes of a trained IDM (Fig. 7a-c)",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    att.add_argument("path", metavar="RUN_DIR_OR_CHECKPOINT", help="a run directory or a checkpoint file")
-    att.add_argument("--out", default="attention.png", help="PNG file to write")
-    att.add_argument("--frames", type=int, default=4, help="how many frames to show")
-    att.add_argument("--code-n", type=int, default=None, help="n of the code z (default: the run's)")
-    att.add_argument("--seed", type=int, default=0, help="seed of the environment the agent plays")
-    att.add_argument("--device", default="cpu", help="torch device")
+    att.add_argument(
+        "path", metavar="RUN_DIR_OR_CHECKPOINT", type=_existing, help="a run directory or a checkpoint file"
+    )
+    att.add_argument("--out", default="attention.png", type=_out_file("out", ".png"), help="PNG file to write")
+    att.add_argument("--frames", type=_int("frames", 1, 64), default=4, help="how many frames to show")
+    att.add_argument("--code-n", type=_int("code_n", 1, 49), default=None, help="n of the code z (default: the run's)")
+    att.add_argument("--seed", type=_seed(), default=0, help="seed of the environment the agent plays")
+    att.add_argument("--device", default="cpu", type=_device(), help="torch device")
 
     pre = sub.add_parser(
         "pretrain-idm",
         help="pretrain an IDM on a trained agent's transitions for --bonus fixed-feature-rnd (Fig. 2)",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    pre.add_argument("path", metavar="RUN_DIR_OR_CHECKPOINT", help="the trained agent whose transitions to gather")
-    pre.add_argument("--out", required=True, help="file to write the pretrained IDM to (.pt)")
+    pre.add_argument(
+        "path", metavar="RUN_DIR_OR_CHECKPOINT", type=_existing, help="the trained agent whose transitions to gather"
+    )
+    pre.add_argument(
+        "--out", required=True, type=_out_file("out", ".pt"), help="file to write the pretrained IDM to (.pt)"
+    )
     pre.add_argument(
         "--transitions",
-        type=int,
+        type=_int("transitions", 1, 10**7),
         default=40_000,
         help="(o_t, a_t, o_t+1) triples to gather (Table I of the paper uses about 40,000)",
     )
-    pre.add_argument("--num-envs", type=int, default=16, help="parallel environments while gathering")
+    pre.add_argument(
+        "--num-envs", type=_int("num_envs", 1, 4096), default=16, help="parallel environments while gathering"
+    )
     pre.add_argument("--idm-input", choices=("rgb160", "gray84"), default=None, help="IDM input (default: the run's)")
-    pre.add_argument("--idm-lr", type=float, default=1e-3, help="Adam learning rate")
-    pre.add_argument("--epochs", type=int, default=5, help="passes over the gathered data")
-    pre.add_argument("--batch-size", type=int, default=256, help="minibatch size")
-    pre.add_argument("--seed", type=int, default=0, help="seed of the environments and of training")
-    pre.add_argument("--device", default="cpu", help="torch device")
+    pre.add_argument("--idm-lr", type=_float("idm_lr", 0.0, low_open=True), default=1e-3, help="Adam learning rate")
+    pre.add_argument("--epochs", type=_int("epochs", 1, 10_000), default=5, help="passes over the gathered data")
+    pre.add_argument("--batch-size", type=_int("batch_size", 1, 65_536), default=256, help="minibatch size")
+    pre.add_argument("--seed", type=_seed(), default=0, help="seed of the environments and of training")
+    pre.add_argument("--device", default="cpu", type=_device(), help="torch device")
     pre.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
 
     bench = sub.add_parser(
@@ -115,10 +182,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="measure where a training step's time goes (env, inference, updates, full loop, memory)",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    bench.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
-    bench.add_argument("--game", default="Seaquest", help="game to step")
-    bench.add_argument("--num-envs", type=int, default=128, help="parallel environments")
-    bench.add_argument("--num-steps", type=int, default=128, help="rollout length")
+    bench.add_argument("--device", default="cpu", type=_device(), help="cpu, cuda, cuda:1, ...")
+    bench.add_argument("--game", default="Seaquest", type=_game, help="game to step")
+    bench.add_argument("--num-envs", type=_int("num_envs", 1, 65_536), default=128, help="parallel environments")
+    bench.add_argument("--num-steps", type=_int("num_steps", 1, 100_000), default=128, help="rollout length")
     bench.add_argument(
         "--bonus",
         nargs="+",
@@ -133,16 +200,25 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("gray84", "rgb160"),
         help="IDM inputs to measure for the IDM bonuses",
     )
-    bench.add_argument("--iterations", type=int, default=1, help="full training iterations timed per bonus")
+    bench.add_argument(
+        "--iterations", type=_int("iterations", 1, 1000), default=1, help="full training iterations timed per bonus"
+    )
     bench.add_argument(
         "--init-iters",
-        type=int,
+        type=_int("init_iters", 0, 1000),
         default=1,
         help="random-agent rollouts timed for the observation-statistics initialisation",
     )
-    bench.add_argument("--torch-threads", type=int, default=0, help="torch threads (0 = the trainer's default)")
+    bench.add_argument(
+        "--torch-threads",
+        type=_int("torch_threads", 0, checks.MAX_THREADS),
+        default=0,
+        help="torch threads (0 = the trainer's default)",
+    )
     bench.add_argument("--no-channels-last", dest="channels_last", action="store_false", help="NCHW convolutions")
-    bench.add_argument("--json", default=None, help="also write the report as JSON to this file")
+    bench.add_argument(
+        "--json", default=None, type=_out_file("json", ".json"), help="also write the report as JSON to this file"
+    )
     from .studies import compare as compare_defaults
 
     p = sub.add_parser(
@@ -153,7 +229,10 @@ def build_parser() -> argparse.ArgumentParser:
         "distinct position cells visited and first time an episode scored, mean and 95% CI over seeds.",
     )
     p.add_argument(
-        "--game", default=None, help="game to train on (default: SpriteMaze; with --plot-only: the comparison's)"
+        "--game",
+        default=None,
+        type=_game,
+        help="game to train on (default: SpriteMaze; with --plot-only: the comparison's)",
     )
     p.add_argument(
         "--bonus",
@@ -166,26 +245,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--seeds",
         nargs="+",
-        type=int,
+        type=_seed("seeds"),
         metavar="S",
         default=None,
         help=f"seeds (default: {' '.join(map(str, compare_defaults.DEFAULT_SEEDS))}; with --plot-only: those found)",
     )
     p.add_argument(
         "--total-steps",
-        type=int,
+        type=_int("total_steps", 1, 10**13),
         default=None,
         help=f"agent steps per run, summed over envs (default: {compare_defaults.DEFAULT_TOTAL_STEPS:,}: "
         "20-30 minutes for the default SpriteMaze comparison on 2 CPU cores; with --plot-only: the comparison's)",
     )
     p.add_argument(
         "--num-envs",
-        type=int,
+        type=_int("num_envs", 1, 65_536),
         default=compare_defaults.DEFAULT_NUM_ENVS,
         help=f"parallel environments per run (default: {compare_defaults.DEFAULT_NUM_ENVS})",
     )
-    p.add_argument("--jobs", type=int, default=1, help="runs trained at the same time (default: 1)")
-    p.add_argument("--out", default=None, help="comparison directory (default: runs/compare-<game>)")
+    p.add_argument("--jobs", type=_int("jobs", 1, 256), default=1, help="runs trained at the same time (default: 1)")
+    p.add_argument(
+        "--out", default=None, type=_out_dir("out"), help="comparison directory (default: runs/compare-<game>)"
+    )
     p.add_argument(
         "--train-arg",
         action="append",
@@ -229,30 +310,52 @@ def build_parser() -> argparse.ArgumentParser:
     nov.add_argument(
         "--game",
         default="Seaquest",
+        type=_game,
         help="ALE game for --source atari (positions from RAM: see partaware.envs.ram_positions)",
     )
-    nov.add_argument("--seed", type=int, default=1, help="first seed; the seeds are S, S+1, ...")
-    nov.add_argument("--num-seeds", type=int, default=None, help="seeds (default: 2 quick, 3 full)")
-    nov.add_argument("--out", default=None, help="output directory (default runs/novelty-<source>[-quick])")
+    nov.add_argument("--seed", type=_seed(), default=1, help="first seed; the seeds are S, S+1, ...")
+    nov.add_argument(
+        "--num-seeds", type=_int("num_seeds", 1, 1000), default=None, help="seeds (default: 2 quick, 3 full)"
+    )
+    nov.add_argument(
+        "--out", default=None, type=_out_dir("out"), help="output directory (default runs/novelty-<source>[-quick])"
+    )
     nov.add_argument(
         "--idm-input",
         choices=("gray84", "rgb160"),
         default="gray84",
         help="IDM input (gray84 by default here: 4.6x cheaper on a CPU)",
     )
-    nov.add_argument("--transitions", type=int, default=None, help="transitions collected per seed")
-    nov.add_argument("--idm-steps", type=int, default=None, help="IDM training steps (batch 64)")
-    nov.add_argument("--predictor-steps", type=int, default=None, help="RND predictor steps per variant (batch 64)")
+    nov.add_argument(
+        "--transitions", type=_int("transitions", 100, 10**7), default=None, help="transitions collected per seed"
+    )
+    nov.add_argument(
+        "--idm-steps", type=_int("idm_steps", 1, 10**7), default=None, help="IDM training steps (batch 64)"
+    )
+    nov.add_argument(
+        "--predictor-steps",
+        type=_int("predictor_steps", 1, 10**7),
+        default=None,
+        help="RND predictor steps per variant (batch 64)",
+    )
     nov.add_argument(
         "--split-x",
-        type=float,
+        type=_float("split_x", 0.0, 84.0),
         default=None,
         help="familiar = agent centre x <= this (84x84 pixels; default 42 for the maze, the median x for ALE)",
     )
     nov.add_argument(
-        "--bonus-lr", type=float, default=None, help="predictor learning rate (default: the trainer's --bonus-lr)"
+        "--bonus-lr",
+        type=_float("bonus_lr", 0.0, low_open=True),
+        default=None,
+        help="predictor learning rate (default: the trainer's --bonus-lr)",
     )
-    nov.add_argument("--torch-threads", type=int, default=0, help="torch threads (0 = torch's default)")
+    nov.add_argument(
+        "--torch-threads",
+        type=_int("torch_threads", 0, checks.MAX_THREADS),
+        default=0,
+        help="torch threads (0 = default)",
+    )
     nov.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
     return parser
 
@@ -286,20 +389,14 @@ def _novelty(args: argparse.Namespace) -> int:
     settings = QUICK if args.quick else FULL
     changes: dict[str, Any] = {}
     for name in ("transitions", "idm_steps", "predictor_steps"):
-        value = getattr(args, name)
-        if value is not None:
-            if value < 1:
-                raise UsageError(f"--{name.replace('_', '-')} must be >= 1")
-            changes[name] = value
+        if getattr(args, name) is not None:
+            changes[name] = getattr(args, name)
     num_seeds = args.num_seeds if args.num_seeds is not None else len(settings.seeds)
-    if num_seeds < 1:
-        raise UsageError("--num-seeds must be >= 1")
+    checks.check_seed("seed", args.seed, num_seeds)
     changes["seeds"] = tuple(range(args.seed, args.seed + num_seeds))
     settings = dc.replace(settings, **changes)
     if settings.transitions < 10 * settings.held_out // 3:
         settings = dc.replace(settings, held_out=max(10, settings.transitions // 10))
-    if args.bonus_lr is not None and not args.bonus_lr > 0:
-        raise UsageError("--bonus-lr must be > 0")
     if args.source == "atari":
         from .envs.atari_ram import positions_supported
         from .games import check_game
@@ -315,8 +412,7 @@ def _novelty(args: argparse.Namespace) -> int:
         or f"runs/novelty-{args.source}{'-' + args.game if args.source == 'atari' else ''}"
         f"{'-quick' if args.quick else ''}"
     )
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out} exists and is not a directory")
+    checks.check_output_dir("out", out)
     if args.torch_threads:
         import torch
 
@@ -347,17 +443,7 @@ def _bench(args: argparse.Namespace) -> int:
     from .games import check_game
     from .studies.bench import format_table, run_bench
 
-    for name in ("num_envs", "num_steps", "iterations"):
-        if getattr(args, name) < 1:
-            raise UsageError(f"--{name.replace('_', '-')} must be >= 1")
-    if args.init_iters < 0:
-        raise UsageError("--init-iters must be >= 0")
     check_game(args.game)
-    if args.device.startswith("cuda"):
-        import torch
-
-        if not torch.cuda.is_available():
-            raise UsageError("--device cuda: no CUDA device is visible to torch")
     base = TrainConfig(
         game=args.game,
         num_envs=args.num_envs,
@@ -371,7 +457,7 @@ def _bench(args: argparse.Namespace) -> int:
     report = run_bench(base, args.bonus, args.idm_input, args.iterations, args.init_iters)
     print(format_table(report))
     if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+        write_text_atomic(args.json, json.dumps(report, indent=2) + "\n", make_parents=True)
     failed = [r["bonus"] for r in report["results"] if "error" in r]
     if failed:
         print(f"partaware: error: the benchmark of {', '.join(failed)} failed (see the table)", file=sys.stderr)
@@ -383,12 +469,6 @@ def _attention(args: argparse.Namespace) -> int:
     from .checkpoint import CheckpointError
     from .studies.figures import attention_figure
 
-    if args.frames < 1:
-        raise UsageError("--frames must be >= 1")
-    if args.code_n is not None and not 1 <= args.code_n <= 49:
-        raise UsageError(f"--code-n must be between 1 and the 49 cells of the attention map, got {args.code_n}")
-    if not args.out.endswith(".png"):
-        raise UsageError(f"--out {args.out}: write a .png file")
     try:
         info = attention_figure(
             Path(args.path), Path(args.out), args.frames, args.code_n, seed=args.seed, device=args.device
@@ -406,11 +486,6 @@ def _pretrain_idm(args: argparse.Namespace) -> int:
     from .checkpoint import CheckpointError
     from .studies.pretrain import gather_transitions, load_agent, save_pretrained, train_idm
 
-    for name in ("transitions", "num_envs", "epochs", "batch_size"):
-        if getattr(args, name) < 1:
-            raise UsageError(f"--{name.replace('_', '-')} must be >= 1")
-    if not args.idm_lr > 0:
-        raise UsageError("--idm-lr must be > 0")
     out = Path(args.out)
     if out.exists():
         raise UsageError(f"{out} exists; choose another --out")
@@ -432,9 +507,12 @@ def _pretrain_idm(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    # The order (issue 16): check everything, then delete (--overwrite), then work.
     given = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig) if hasattr(args, f.name)}
     if args.resume is not None:
         run_dir = Path(args.resume)
+        if not run_dir.is_dir():
+            raise UsageError(f"--resume {run_dir}: no such run directory")
         if not (run_dir / "config.json").is_file():
             raise UsageError(f"--resume {run_dir}: no config.json there; is it a partaware run directory?")
         not_allowed = sorted(set(given) - set(RESUME_OVERRIDES) - {"run_dir"})
@@ -444,17 +522,17 @@ def _train(args: argparse.Namespace) -> int:
                 f"{', '.join(_flag(n) for n in not_allowed)} (allowed: "
                 f"{', '.join(_flag(n) for n in RESUME_OVERRIDES)})"
             )
+        saved = load_json(run_dir / "config.json")
+        cfg = dataclasses.replace(
+            saved, run_dir=str(run_dir), **{k: v for k, v in given.items() if k in RESUME_OVERRIDES}
+        )
         try:
-            cfg = dataclasses.replace(
-                load_json(run_dir / "config.json"),
-                run_dir=str(run_dir),
-                **{k: v for k, v in given.items() if k in RESUME_OVERRIDES},
-            )
-        except (ConfigError, ValueError, TypeError) as exc:
-            raise UsageError(f"--resume {run_dir}: config.json is unreadable: {exc}") from None
+            validate(cfg)
+        except ConfigError as exc:
+            raise UsageError(f"--resume {run_dir}: config.json: {exc}") from None
     else:
         cfg = resolve(TrainConfig(**given))
-    validate(cfg)
+        validate(cfg)
     from .games import check_game
 
     check_game(cfg.game)
@@ -468,45 +546,55 @@ def _train(args: argparse.Namespace) -> int:
             )
     run_dir = Path(cfg.run_dir)
     if args.resume is None:
-        _check_run_dir(run_dir, args.overwrite)
-        if args.overwrite and run_dir.exists():
-            shutil.rmtree(run_dir)
+        if cfg.fixed_encoder is not None:  # a fresh run reads it; a resumed one has it in its checkpoint
+            from .bonus.pretrained import check_pretrained_file
 
-    from .errors import CheckpointError, NonFiniteError
+            check_pretrained_file(cfg.fixed_encoder, cfg.game, cfg.idm_input)
+        check_new_run_dir(run_dir, args.overwrite)
+        if args.overwrite:
+            remove_run_dir(run_dir)
+
+    from .errors import NonFiniteError
     from .train import Trainer
 
-    try:
-        trainer = Trainer(cfg, resume=args.resume is not None)
-    except CheckpointError as exc:
-        raise UsageError(str(exc)) from None
+    trainer = Trainer(cfg, resume=args.resume is not None)
     try:
         row = trainer.train()
     except NonFiniteError as exc:
-        print(f"partaware: error: {exc}; a debug checkpoint was saved in {run_dir}", file=sys.stderr)
+        print(
+            f"partaware: error: {exc}; the step was not applied, the state at the failure is in "
+            f"{run_dir}/checkpoints/debug-*.pt and --resume continues from the last good checkpoint",
+            file=sys.stderr,
+        )
         return 1
+    except OSError as exc:  # a full disk, a vanished directory: the last good checkpoint survives
+        from .checkpoint import checkpoint_paths
+
+        good = checkpoint_paths(run_dir)
+        print(
+            f"partaware: error: writing the run failed: {exc.strerror or exc}; "
+            f"{'last good checkpoint ' + str(good[-1]) if good else 'no checkpoint was written'}",
+            file=sys.stderr,
+        )
+        return 1
+    if trainer.stopped_by is not None:
+        where = (
+            f"at step {trainer.global_step:,}"
+            if trainer.iteration
+            else "during the random-agent phase, before the first update (a resume starts it afresh)"
+        )
+        print(
+            f"partaware: stopped by signal {trainer.stopped_by} {where}; resume with: "
+            f"partaware train --resume {run_dir}",
+            file=sys.stderr,
+        )
+        return 128 + trainer.stopped_by
     ret = row.get("return_mean_100")
     print(
         f"done: {trainer.global_step} steps, {trainer.iteration} updates, mean return of last 100 episodes "
         f"{'n/a' if ret is None else f'{ret:.1f}'}; run directory {run_dir}"
     )
     return 0
-
-
-def _check_run_dir(run_dir: Path, overwrite: bool) -> None:
-    if run_dir.exists() and not run_dir.is_dir():
-        raise UsageError(f"run directory {run_dir} exists and is not a directory")
-    if run_dir.exists() and any(run_dir.iterdir()) and not overwrite:
-        raise UsageError(
-            f"run directory {run_dir} already exists; pass --resume {run_dir} to continue it "
-            "or --overwrite to replace it"
-        )
-    parent = run_dir
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        raise UsageError(f"run directory {run_dir} cannot be created: {parent} is a file")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise UsageError(f"run directory {run_dir} cannot be created: {parent} is not writable")
 
 
 COMMANDS = {

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from . import checks
 from .errors import ConfigError
 from .games import is_sparse, short_name
 
@@ -148,9 +149,21 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
         known = {f.name for f in dataclasses.fields(cls)}
+        if not isinstance(data, dict):
+            raise ConfigError(f"a config is a JSON object of settings, got {type(data).__name__}")
         unknown = set(data) - known
         if unknown:
             raise ConfigError(f"unknown config keys {sorted(unknown)}")
+        for f in dataclasses.fields(cls):  # JSON types against the field's annotation
+            if f.name not in data:
+                continue
+            value, kind = data[f.name], str(f.type)
+            allowed = {"int": (int,), "float": (int, float), "bool": (bool,), "str": (str,)}[kind.split(" |")[0]]
+            ok = (value is None and "None" in kind) or (
+                isinstance(value, allowed) and not (isinstance(value, bool) and bool not in allowed)
+            )
+            if not ok:
+                raise ConfigError(f"{f.name} is {value!r} ({type(value).__name__}); it must be {kind}")
         return cls(**data)
 
     # Derived sizes -------------------------------------------------------------------------
@@ -182,26 +195,48 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
     return out
 
 
+#: integer fields that must be >= 1, and their upper bounds where a library has one
+_POSITIVE_INTS = {
+    "num_envs": 65_536,
+    "num_steps": 1_000_000,
+    "update_epochs": 1_000,
+    "num_minibatches": None,
+    "total_steps": 10**13,
+    "frame_skip": 64,
+    "max_episode_steps": 10**8,
+    "checkpoint_every": None,
+    "keep_checkpoints": 1_000,
+}
+
+
 def validate(cfg: TrainConfig) -> None:
-    """Raise :class:`ConfigError` with a message that says how to fix the first problem found."""
+    """Raise :class:`ConfigError` with a message that says how to fix the first problem found.
+
+    Every number is checked against the range the code and its libraries accept (a NaN or infinite float
+    never passes), so a bad value is refused before a run directory exists, not at the first update.
+    """
 
     def need(ok: bool, msg: str) -> None:
         if not ok:
             raise ConfigError(msg)
 
-    for name in (
-        "num_envs",
-        "num_steps",
-        "update_epochs",
-        "num_minibatches",
-        "total_steps",
-        "frame_skip",
-        "max_episode_steps",
-        "checkpoint_every",
-        "keep_checkpoints",
-    ):
-        need(getattr(cfg, name) >= 1, f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
-    need(cfg.obs_norm_init_iters >= 0, "--obs-norm-init-iters must be >= 0")
+    for f in dataclasses.fields(cfg):  # every float finite, every int an int (a config.json may hold anything)
+        value = getattr(cfg, f.name)
+        if value is None:
+            continue
+        if str(f.type).startswith("float"):
+            checks.check_float(f.name, value)
+        elif str(f.type).startswith("int"):
+            checks.check_int(f.name, value)
+    for name, high in _POSITIVE_INTS.items():
+        checks.check_int(name, getattr(cfg, name), 1, high)
+    checks.check_seed("seed", cfg.seed, cfg.num_envs)
+    checks.check_int("obs_norm_init_iters", cfg.obs_norm_init_iters, 0, 100_000)
+    need(
+        cfg.max_episode_steps * cfg.frame_skip < 2**31,
+        f"--max-episode-steps x --frame-skip = {cfg.max_episode_steps * cfg.frame_skip:,} frames is more than "
+        "ALE's frame counter holds (2**31)",
+    )
     need(
         cfg.batch_size % cfg.num_minibatches == 0,
         f"num_envs*num_steps = {cfg.batch_size} does not divide into {cfg.num_minibatches} minibatches; "
@@ -218,8 +253,10 @@ def validate(cfg: TrainConfig) -> None:
     for name in ("gamma", "int_gamma"):
         value = getattr(cfg, name)
         need(value is None or 0.0 <= value <= 1.0, f"--{name.replace('_', '-')} must be in [0, 1]")
-    need(cfg.ent_coef is None or cfg.ent_coef >= 0, "--ent-coef must be >= 0")
-    need(cfg.max_grad_norm >= 0, "--max-grad-norm must be >= 0")
+    for name in ("ent_coef", "vf_coef", "ext_coef", "int_coef", "max_grad_norm"):
+        value = getattr(cfg, name)
+        need(value is None or value >= 0, f"--{name.replace('_', '-')} must be >= 0, got {value}")
+    need(cfg.target_kl is None or cfg.target_kl > 0, "--target-kl must be > 0")
     need(cfg.obs_clip > 0, "--obs-clip must be > 0")
     need(cfg.code_n >= 1, f"--code-n must be >= 1, got {cfg.code_n}")
     need(
@@ -227,7 +264,15 @@ def validate(cfg: TrainConfig) -> None:
         f"--code-n {cfg.code_n} is larger than the {ATTENTION_CELLS} cells of the 7x7 attention map",
     )
     need(cfg.bonus in BONUS_CHOICES, f"unknown bonus {cfg.bonus!r}; choose from {', '.join(BONUS_CHOICES)}")
-    need(cfg.torch_threads >= 0 and cfg.env_threads >= 0, "thread counts must be >= 0")
+    for f in dataclasses.fields(cfg):  # the choices of every str field (a config.json may hold anything)
+        choices = f.metadata.get("choices")
+        if choices and f.name != "bonus":
+            need(
+                getattr(cfg, f.name) in choices,
+                f"{checks.flag(f.name)} {getattr(cfg, f.name)!r}: choose from {', '.join(choices)}",
+            )
+    checks.check_int("torch_threads", cfg.torch_threads, 0, checks.MAX_THREADS)
+    checks.check_int("env_threads", cfg.env_threads, 0, checks.MAX_THREADS)
     need(
         2 <= cfg.maze_size <= 16,
         f"--maze-size must be between 2 and 16 (a 3-pixel sprite must fit in a cell "
@@ -236,6 +281,14 @@ def validate(cfg: TrainConfig) -> None:
     need(
         cfg.bonus != "fixed-feature-rnd" or cfg.fixed_encoder is not None,
         "--bonus fixed-feature-rnd needs --fixed-encoder PATH (see `partaware pretrain-idm --help`)",
+    )
+    checks.check_device("device", cfg.device)
+    # The rollout is allocated in one piece: refuse one that cannot fit before numpy or torch try.
+    idm_rgb = cfg.bonus in ("part-rnd", "soft-rnd", "feature-rnd", "fixed-feature-rnd") and cfg.idm_input == "rgb160"
+    frame_bytes = 4 * 84 * 84 + (3 * 160 * 160 if idm_rgb else 0)
+    checks.check_memory(
+        f"a rollout of {cfg.num_envs:,} envs x {cfg.num_steps:,} steps",
+        (cfg.num_steps + 1) * cfg.num_envs * frame_bytes,
     )
 
 
@@ -246,4 +299,12 @@ def save_json(cfg: TrainConfig, path: Path) -> None:
 
 
 def load_json(path: Path) -> TrainConfig:
-    return TrainConfig.from_dict(json.loads(path.read_text()))
+    """A saved config.json; :class:`ConfigError` says what is wrong with an unreadable one."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ConfigError(f"{path} is not a readable config.json: {exc}") from None
+    try:
+        return TrainConfig.from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None

@@ -34,7 +34,7 @@ from .agent.ppo import act, ppo_step
 from .agent.storage import Batch, Rollout, minibatches
 from .bonus.registry import make_bonus, needs_rgb
 from .checkpoint import checkpoint_paths, load_latest, pack_numpy, save_checkpoint, unpack_numpy
-from .config import TrainConfig, save_json
+from .config import RESUME_OVERRIDES, TrainConfig, save_json
 from .envs import VecEnv, make_env
 from .errors import CheckpointError, NonFiniteError
 from .fileio import write_text_atomic
@@ -154,6 +154,8 @@ class Trainer:
         self.global_step = 0
         self.stats_initialised = False
         self.obs: torch.Tensor | None = None
+        #: the signal that stopped :meth:`train` early (the run is resumable), or None
+        self.stopped_by: int | None = None
 
         resume_state = None
         if resume and checkpoint_paths(self.run_dir):
@@ -176,7 +178,10 @@ class Trainer:
             else {"rows": resume_state["logger"], "global_step": resume_state["global_step"]},
         )
         if resume_state is not None:
-            self.load_state_dict(resume_state)
+            try:
+                self.load_state_dict(resume_state)
+            except (RuntimeError, KeyError, ValueError, TypeError) as exc:
+                raise CheckpointError(f"{path} does not fit this run: {str(exc).strip().splitlines()[0]}") from None
         else:
             self.obs = self._to_device(self.env.reset(seed=cfg.seed))
 
@@ -188,11 +193,22 @@ class Trainer:
         return self._to_device(self.env.rgb())
 
     def _check_compatible(self, state: dict[str, Any], path: Path) -> None:
-        saved = state["identity"]
-        mine = self.identity()
-        for key, value in mine.items():
+        """The checkpoint must come from this very run's settings: its identity, then every setting that
+        shapes what is learned (a checkpoint of another --code-fusion would fail deep in load_state_dict)."""
+        if state.get("format") != CHECKPOINT_FORMAT:
+            raise CheckpointError(
+                f"{path}: checkpoint format {state.get('format')!r}, this version reads {CHECKPOINT_FORMAT}"
+            )
+        saved = state.get("identity", {})
+        for key, value in self.identity().items():
             if saved.get(key) != value:
                 raise CheckpointError(f"{path} was written for {key}={saved.get(key)!r}, this run has {key}={value!r}")
+        saved_cfg = state.get("config", {})
+        for key, value in self.cfg.to_dict().items():
+            if key in RESUME_OVERRIDES or key in ("run_dir", "fixed_encoder"):
+                continue
+            if key in saved_cfg and saved_cfg[key] != value:
+                raise CheckpointError(f"{path} was written for {key}={saved_cfg[key]!r}, this run has {key}={value!r}")
 
     def identity(self) -> dict[str, Any]:
         """What a checkpoint must agree with to be resumed here."""
@@ -204,7 +220,7 @@ class Trainer:
         }
 
     # -- 0. observation statistics from a random agent (Section V-E) ----------------------------
-    def init_observation_stats(self) -> None:
+    def init_observation_stats(self, stop: _StopRequest | None = None) -> None:
         """Step a uniform random agent for ``obs_norm_init_iters`` rollouts' worth of steps and fold its
         s_{t+1} into the bonus's input statistics, a block of frames at a time (exact merges, so the
         block size only bounds memory).
@@ -237,6 +253,8 @@ class Trainer:
             if rgb is not None:
                 rgb[filled] = self._rgb()
             filled += 1
+            if stop is not None and stop.signal is not None:
+                return  # a signal: the phase is abandoned; a resumed run repeats it from the start
             if filled == block or step == steps - 1:
                 self.bonus.init_stats(
                     frames[:filled].flatten(0, 1), None if rgb is None else rgb[:filled].flatten(0, 1)
@@ -320,8 +338,11 @@ class Trainer:
             approx_kl = 0.0
             for mb_index in minibatches(cfg.batch_size, cfg.num_minibatches, self.device):
                 mb = batch[mb_index]
-                terms = ppo_step(self.policy, self.optimizer, mb, cfg)
-                terms.update(self.bonus.update(self.rollout, mb.index))  # same minibatch (Algorithm 1)
+                try:  # each step checks its loss and gradients before it is applied (agent.optim)
+                    terms = ppo_step(self.policy, self.optimizer, mb, cfg)
+                    terms.update(self.bonus.update(self.rollout, mb.index))  # same minibatch (Algorithm 1)
+                except NonFiniteError as exc:
+                    raise NonFiniteError(f"{exc} at step {self.global_step} (update {self.iteration})") from None
                 for key, value in terms.items():
                     value = float(value)
                     if not np.isfinite(value):
@@ -335,24 +356,30 @@ class Trainer:
 
     # -- the loop -----------------------------------------------------------------------------
     def train(self) -> dict[str, Any]:
-        """Run to total_steps (or until SIGTERM/SIGINT). Returns the last metrics row."""
+        """Run to total_steps, or until SIGTERM/SIGINT (then :attr:`stopped_by` holds the signal and the run
+        is resumable). Returns the last metrics row."""
         cfg = self.cfg
-        if not self.stats_initialised:
-            self.init_observation_stats()
         last_row: dict[str, Any] = {}
         bar = None
-        if cfg.progress:
-            from tqdm import tqdm
-
-            bar = tqdm(
-                total=cfg.num_iterations * cfg.batch_size,
-                initial=self.global_step,
-                unit="step",
-                dynamic_ncols=True,
-                desc=f"{cfg.game} {cfg.bonus}",
-            )
+        finished_cleanly = False
         try:
             with _StopRequest() as stop:
+                if not self.stats_initialised:
+                    self.init_observation_stats(stop)
+                    if stop.signal is not None:  # nothing learned yet: --resume starts the run afresh
+                        self.stopped_by = stop.signal
+                        finished_cleanly = True
+                        return last_row
+                if cfg.progress:
+                    from tqdm import tqdm
+
+                    bar = tqdm(
+                        total=cfg.num_iterations * cfg.batch_size,
+                        initial=self.global_step,
+                        unit="step",
+                        dynamic_ncols=True,
+                        desc=f"{cfg.game} {cfg.bonus}",
+                    )
                 while self.iteration < cfg.num_iterations:
                     start = time.perf_counter()
                     # 1. Rollout: a_t ~ pi(s_t), s_{t+1}, r_t ~ env.
@@ -378,19 +405,25 @@ class Trainer:
                         self.save()
                     if stop.signal is not None:
                         self.save()
-                        print(
-                            f"partaware: stopped by signal {stop.signal} at step {self.global_step}; "
-                            f"resume with: partaware train --resume {self.run_dir}",
-                            file=sys.stderr,
-                        )
+                        self.stopped_by = stop.signal
                         break
+            finished_cleanly = True
         except NonFiniteError:
-            self.save(debug=True)
+            # The failing step was not applied (agent.optim.guarded_step); the state at the failure goes to
+            # its own debug-*.pt file, so the last good checkpoint stays the one --resume picks.
+            try:
+                self.save(debug=True)
+            except OSError as exc:
+                print(f"partaware: warning: the debug checkpoint could not be written: {exc}", file=sys.stderr)
             raise
         finally:
             if bar is not None:
                 bar.close()
-            self.logger.close()
+            try:
+                self.logger.close()
+            except OSError:
+                if finished_cleanly:  # else the error already on its way out says what went wrong
+                    raise
         return last_row
 
     def _record(
@@ -467,5 +500,4 @@ class Trainer:
         set_rng_state(state["rng"])
 
     def save(self, debug: bool = False) -> Path:
-        keep = self.cfg.keep_checkpoints + (1 if debug else 0)
-        return save_checkpoint(self.run_dir, self.iteration, self.state_dict(), keep)
+        return save_checkpoint(self.run_dir, self.iteration, self.state_dict(), self.cfg.keep_checkpoints, debug=debug)

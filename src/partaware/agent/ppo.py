@@ -5,12 +5,12 @@ from __future__ import annotations
 import dataclasses
 
 import torch
-from torch import nn
 from torch.distributions import Categorical
 
 from ..config import TrainConfig
 from ..errors import NonFiniteError
 from .networks import PolicyNet, pass_size
+from .optim import guarded_step
 from .storage import Batch
 
 #: samples per forward/backward inside a PPO minibatch, (CPU, GPU); gradients are accumulated
@@ -89,7 +89,5 @@ def ppo_step(
         (losses["loss"] * weight).backward()
         for key, value in losses.items():
             totals[key] = totals.get(key, 0.0) + value.detach() * weight
-    if cfg.max_grad_norm > 0:
-        totals["grad_norm"] = nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
-    optimizer.step()
+    totals["grad_norm"] = guarded_step(optimizer, policy.parameters(), {"loss": totals["loss"]}, cfg.max_grad_norm)
     return totals

@@ -20,6 +20,7 @@ PPO step.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -27,9 +28,10 @@ import torch.nn.functional as F
 
 from ..agent.networks import pass_size, use_channels_last
 from ..agent.normalize import ObsNormalizer
+from ..agent.optim import guarded_step
 from ..agent.storage import Rollout
 from ..config import TrainConfig
-from ..errors import ConfigError
+from ..errors import CheckpointError, ConfigError
 from .attention import AttentionIDM, code_change_fraction, soft_code, top_n_code
 from .base import register
 from .pretrained import load_pretrained_idm
@@ -198,7 +200,7 @@ class _IDMBonus(RNDBonus):
             (loss * weight).backward()
             total_loss += loss.detach() * weight
             total_acc += acc * weight
-        self.idm_optimizer.step()
+        guarded_step(self.idm_optimizer, self.idm.parameters(), {"idm_loss": total_loss})
         return {"idm_loss": total_loss, "idm_acc": total_acc}
 
     # -- diagnostics ---------------------------------------------------------------------------
@@ -304,12 +306,36 @@ class FeatureRNDBonus(_IDMBonus):
 
 @register("fixed-feature-rnd")
 class FixedFeatureRNDBonus(FeatureRNDBonus):
-    """Ablation (Fig. 2): features of an IDM pretrained on a trained agent's transitions, frozen."""
+    """Ablation (Fig. 2): features of an IDM pretrained on a trained agent's transitions, frozen.
+
+    The encoder comes from ``--fixed-encoder`` when a run starts and from the checkpoint when it resumes,
+    so a resumed run does not need the file any more (it may have been moved)."""
 
     train_idm = False
 
     def __init__(self, cfg: TrainConfig, num_actions: int, device: torch.device):
         super().__init__(cfg, num_actions, device)
-        load_pretrained_idm(self.idm, cfg.fixed_encoder, num_actions)
         self.idm.requires_grad_(False)
         self.idm.eval()
+        self._encoder_loaded = False
+        if cfg.fixed_encoder is not None and Path(cfg.fixed_encoder).is_file():
+            load_pretrained_idm(self.idm, cfg.fixed_encoder, num_actions)
+            self._encoder_loaded = True
+
+    def _require_encoder(self) -> None:
+        if not self._encoder_loaded:
+            raise CheckpointError(
+                f"--fixed-encoder {self.cfg.fixed_encoder}: no such file, and no checkpoint holds the encoder yet"
+            )
+
+    def init_stats(self, next_frames: torch.Tensor, rgb: torch.Tensor | None) -> None:
+        self._require_encoder()
+        super().init_stats(next_frames, rgb)
+
+    def score(self, rollout: Rollout) -> torch.Tensor:
+        self._require_encoder()
+        return super().score(rollout)
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)  # the frozen encoder is part of the checkpoint
+        self._encoder_loaded = True

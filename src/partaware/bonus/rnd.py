@@ -14,6 +14,7 @@ from torch import nn
 
 from ..agent.networks import NATURE_FEATURES, as_conv_input, layer_init, nature_convs, pass_size, use_channels_last
 from ..agent.normalize import ObsNormalizer
+from ..agent.optim import guarded_step
 from ..agent.storage import Rollout
 from ..config import TrainConfig
 from .base import Bonus, register
@@ -131,7 +132,7 @@ class RNDBonus(Bonus):
             loss = self.errors(*inputs(part)).mean() * (part.numel() / index.numel())
             loss.backward()
             total += loss.detach()
-        self.optimizer.step()
+        guarded_step(self.optimizer, self.predictor.parameters(), {"rnd_loss": total})
         return total
 
     def update_parts(self):

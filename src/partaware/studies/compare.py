@@ -34,6 +34,7 @@ from typing import Any
 from .. import stats
 from ..config import BONUS_CHOICES, RESUME_OVERRIDES, TrainConfig, load_json, resolve, validate
 from ..errors import ConfigError
+from ..fileio import save_figure_atomic, write_text_atomic
 from ..metrics import read_jsonl
 
 DEFAULT_BONUSES = ("none", "rnd", "part-rnd")
@@ -611,7 +612,7 @@ def plot(summary: dict[str, Any], path: Path | str) -> Path:
     fig.suptitle(f"{summary['game']}: budget {budget:,} steps per run")
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path, dpi=110)
+    save_figure_atomic(fig, path)
     plt.close(fig)
     return path
 
@@ -619,7 +620,7 @@ def plot(summary: dict[str, Any], path: Path | str) -> Path:
 def _report(summary: dict[str, Any], out: Path) -> None:
     _write_json(out / SUMMARY_JSON, summary)
     md = summary_markdown(summary)
-    (out / SUMMARY_MD).write_text(md)
+    write_text_atomic(out / SUMMARY_MD, md)
     plot(summary, out / FIGURE)
     print(md)
     print(f"wrote {out / SUMMARY_JSON}, {out / SUMMARY_MD}, {out / FIGURE}")

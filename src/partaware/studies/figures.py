@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..fileio import save_figure_atomic
 from ..metrics import METRICS_FILE, read_jsonl
 
 
@@ -32,7 +33,7 @@ def attention_figure(
     """Play the checkpoint's agent, pick ``num_frames`` frames, and draw for each: the frame, the
     attention map alpha over it, and the code z (top-n cells). Returns what was drawn."""
     from ..bonus.attention import AttentionIDM, soft_code, top_n_code
-    from ..checkpoint import CheckpointError
+    from ..checkpoint import CheckpointError, load_weights
     from .pretrain import agent_frames, load_agent
 
     dev = torch.device(device)
@@ -41,7 +42,7 @@ def attention_figure(
         raise CheckpointError(f"{ckpt}: bonus {cfg.bonus!r} has no attention IDM (train with --bonus part-rnd)")
     n = code_n or cfg.code_n
     idm = AttentionIDM(state["identity"]["num_actions"], cfg.idm_input).to(dev)
-    idm.load_state_dict(state["bonus"]["idm"])
+    load_weights(idm, state["bonus"]["idm"], ckpt, "attention IDM")
     idm.eval()
     with_rgb = True  # the figure shows RGB frames; every env here can render them
     frames = []
@@ -79,7 +80,7 @@ def attention_figure(
     fig.suptitle(f"{cfg.game} - {cfg.bonus} - IDM {cfg.idm_input} - {ckpt.name}")
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    save_figure_atomic(fig, out)
     plt.close(fig)
     return {"checkpoint": str(ckpt), "frames": len(frames), "code_n": n, "out": str(out)}
 
@@ -97,6 +98,6 @@ def learning_curves(run_dirs: list[Path], out: Path, key: str = "return_mean_100
     ax.set_ylabel(key)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out, dpi=110)
+    save_figure_atomic(fig, out)
     plt.close(fig)
     return out

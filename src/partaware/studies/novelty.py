@@ -39,6 +39,7 @@ import torch
 from ..bonus.attention import AttentionIDM
 from ..bonus.registry import make_bonus
 from ..config import TrainConfig, resolve
+from ..fileio import save_figure_atomic, write_text_atomic
 from ..stats import mean_ci, roc_auc
 
 #: side of the code grid (the IDM's 7x7 map) over the 84x84 frame
@@ -427,8 +428,8 @@ def run_novelty(
         "runs": rows,
         "table": summarise(rows, variants),
     }
-    (out / "novelty.json").write_text(json.dumps(result, indent=2) + "\n")
-    (out / "novelty.md").write_text(markdown_table(result) + "\n")
+    write_text_atomic(out / "novelty.json", json.dumps(result, indent=2) + "\n")
+    write_text_atomic(out / "novelty.md", markdown_table(result) + "\n")
     plot_novelty(result, out / "novelty.png")
     return result
 
@@ -533,5 +534,5 @@ def plot_novelty(result: dict[str, Any], path: Path) -> None:
     ax2.set_title("during predictor training")
     ax2.legend(fontsize=7, ncol=2, loc="lower right")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure_atomic(fig, path)
     plt.close(fig)

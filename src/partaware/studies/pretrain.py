@@ -20,7 +20,7 @@ from ..agent.networks import PolicyNet
 from ..agent.ppo import act
 from ..bonus.attention import AttentionIDM
 from ..bonus.pretrained import PRETRAINED_FORMAT, load_pretrained_idm, save_pretrained  # noqa: F401 (re-exported)
-from ..checkpoint import CheckpointError, load_any
+from ..checkpoint import CheckpointError, load_any, load_weights
 from ..config import TrainConfig
 from ..envs import make_env
 
@@ -48,7 +48,7 @@ def agent_frames(
     env_cfg = dataclasses.replace(cfg, num_envs=num_envs)
     env = make_env(env_cfg, with_rgb=with_rgb)
     policy = PolicyNet(env.num_actions).to(device)
-    policy.load_state_dict(policy_state)
+    load_weights(policy, policy_state, "the checkpoint", "policy")
     policy.eval()
     obs = env.reset(seed=seed)
     rgb = env.rgb().copy() if with_rgb else None
