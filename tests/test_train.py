@@ -3,6 +3,7 @@
 import dataclasses
 import json
 
+import pytest
 import torch
 
 from partaware.checkpoint import checkpoint_paths, load_latest
@@ -123,12 +124,16 @@ def test_resume_continues_without_gap_or_duplicate(tiny_cfg, fake_env_cls, tmp_p
     assert [r["loss/pg_loss"] for r in rows] == [r["loss/pg_loss"] for r in full_rows]
 
 
-def test_random_agent_phase_feeds_statistics_and_hands_over_its_episodes(tiny_cfg, fake_env_cls):
-    cfg = tiny_cfg(obs_norm_init_iters=3)
+@pytest.mark.parametrize("reset", [True, False], ids=["reset (reference)", "continue"])
+def test_random_agent_phase_feeds_statistics_then_resets_or_hands_over(tiny_cfg, fake_env_cls, reset):
+    cfg = tiny_cfg(obs_norm_init_iters=3, reset_after_obs_init=reset)
     tr = _trainer(cfg, fake_env_cls)
     count = tr.bonus.obs_norm.rms.count.item()
     tr.init_observation_stats()
     assert round(tr.bonus.obs_norm.rms.count.item() - count) == 3 * cfg.num_steps * cfg.num_envs
-    # 48 random steps with episodes of <= 40: some ended (not logged), every env is mid-episode now
+    # 48 random steps with episodes of <= 40: some ended (not logged)
     assert len(tr.episodes.recent) == 0 and tr.episodes.total_episodes == 0
-    assert (tr.episodes.lengths > 0).all()
+    if reset:  # reference RND: the learner's first step resets every env (ppo_agent.py:418-420)
+        assert (tr.episodes.lengths == 0).all()
+    else:  # every env is mid-episode, and the learner continues it
+        assert (tr.episodes.lengths > 0).all()

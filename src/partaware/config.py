@@ -87,19 +87,35 @@ class TrainConfig:
     num_steps: int = _f(128, "rollout length per environment")
     update_epochs: int = _f(4, "optimisation epochs per rollout")
     num_minibatches: int = _f(4, "minibatches per epoch; num_envs*num_steps must divide by it")
+    minibatch_order: str = _f(
+        "envs",
+        "how a rollout is cut into minibatches: envs = contiguous blocks of whole-trajectory envs in the same "
+        "order every epoch (reference RND, ppo_agent.py:366-395); shuffle = a random permutation of all "
+        "samples each epoch (CleanRL)",
+        choices=("envs", "shuffle"),
+    )
     learning_rate: float = _f(1e-4, "Adam learning rate of the policy")
+    adam_eps: float = _f(1e-8, "Adam epsilon of the policy (reference RND: TensorFlow's default 1e-8; CleanRL: 1e-5)")
     anneal_lr: bool = _f(False, "anneal the policy learning rate linearly to 0 (paper: constant)")
     clip_coef: float = _f(0.1, "PPO ratio clip")
     clip_vloss: bool = _f(False, "clip the value loss like the policy ratio (reference RND: no)")
     ent_coef: float | None = _f(None, "entropy coefficient (default from preset)")
     vf_coef: float = _f(1.0, "value-loss coefficient (each head's loss is 0.5*MSE)")
-    max_grad_norm: float = _f(0.5, "global gradient-norm clip of the policy update (0 disables)")
+    max_grad_norm: float = _f(
+        0.0,
+        "global gradient-norm clip of the policy update, 0 = none (reference RND computes a clipped copy "
+        "and applies the unclipped gradients, so in effect it never clips; CleanRL: 0.5)",
+    )
     gamma: float | None = _f(None, "extrinsic discount gamma_E (default from preset)")
     int_gamma: float | None = _f(None, "intrinsic discount gamma_I (default from preset)")
     gae_lambda: float = _f(0.95, "GAE lambda for both heads")
     ext_coef: float = _f(2.0, "weight of the extrinsic advantage")
     int_coef: float = _f(1.0, "weight of the intrinsic advantage")
-    norm_adv: bool = _f(True, "normalise the combined advantage per minibatch")
+    norm_adv: bool = _f(
+        False,
+        "normalise the combined advantage per minibatch (reference RND: no, it feeds "
+        "int_coef * A_int + ext_coef * A_ext as it is; CleanRL: yes)",
+    )
     target_kl: float | None = _f(None, "stop the epoch loop early past this approx KL (off by default)")
 
     # --- bonus (RND, Section V-C) -------------------------------------------------------------
@@ -111,10 +127,10 @@ class TrainConfig:
         "the observation normaliser before learning (reference: 50)",
     )
     reset_after_obs_init: bool = _f(
-        False,
-        "reset the envs after the random-agent phase, so the learner's "
-        "episodes start from the game's start like a run without that phase (for "
-        "comparisons of coverage with --bonus none; reference RND continues them)",
+        True,
+        "reset the envs after the random-agent phase, so the learner's episodes start from the game's "
+        "start (reference RND: its first rollout step resets every env, ppo_agent.py:418-420); "
+        "--no-reset-after-obs-init continues the random agent's episodes",
     )
     obs_clip: float = _f(5.0, "normalised observations are clipped to [-obs_clip, obs_clip]")
 
@@ -242,7 +258,12 @@ def validate(cfg: TrainConfig) -> None:
         f"num_envs*num_steps = {cfg.batch_size} does not divide into {cfg.num_minibatches} minibatches; "
         "change --num-minibatches, --num-envs or --num-steps",
     )
-    for name in ("learning_rate", "bonus_lr", "idm_lr"):
+    need(
+        cfg.minibatch_order != "envs" or cfg.num_envs % cfg.num_minibatches == 0,
+        f"--minibatch-order envs cuts the {cfg.num_envs} envs into {cfg.num_minibatches} minibatches of whole "
+        "envs, so --num-envs must divide by --num-minibatches (or pass --minibatch-order shuffle)",
+    )
+    for name in ("learning_rate", "bonus_lr", "idm_lr", "adam_eps"):
         value = getattr(cfg, name)
         need(math.isfinite(value) and value > 0, f"--{name.replace('_', '-')} must be > 0, got {value}")
     need(0.0 <= cfg.sticky_action_prob <= 1.0, "--sticky-action-prob must be in [0, 1]")

@@ -40,7 +40,8 @@ from .errors import CheckpointError, NonFiniteError
 from .fileio import write_text_atomic
 from .metrics import Coverage, EpisodeTracker, RunLogger
 
-CHECKPOINT_FORMAT = 1
+#: 2: reference RND's policy network (issue 11); checkpoints of format 1 do not fit it
+CHECKPOINT_FORMAT = 2
 
 
 def resolve_device(name: str) -> torch.device:
@@ -144,7 +145,7 @@ class Trainer:
         self.num_actions = self.env.num_actions
 
         self.policy = use_channels_last(PolicyNet(self.num_actions).to(self.device), cfg.channels_last)
-        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.learning_rate, eps=1e-5)
+        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
         self.bonus = make_bonus(cfg, self.num_actions, self.device)
         self.int_scaler = IntrinsicRewardScaler(cfg.int_gamma, cfg.num_envs, self.device)
         self.episodes = EpisodeTracker(cfg.num_envs)
@@ -336,7 +337,9 @@ class Trainer:
         counts: dict[str, int] = {}
         for _epoch in range(cfg.update_epochs):
             approx_kl = 0.0
-            for mb_index in minibatches(cfg.batch_size, cfg.num_minibatches, self.device):
+            for mb_index in minibatches(
+                cfg.batch_size, cfg.num_minibatches, self.device, order=cfg.minibatch_order, num_envs=cfg.num_envs
+            ):
                 mb = batch[mb_index]
                 try:  # each step checks its loss and gradients before it is applied (agent.optim)
                     terms = ppo_step(self.policy, self.optimizer, mb, cfg)

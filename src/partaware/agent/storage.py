@@ -83,8 +83,27 @@ class Batch:
 
 
 def minibatches(
-    batch_size: int, num_minibatches: int, device: torch.device, generator: torch.Generator | None = None
+    batch_size: int,
+    num_minibatches: int,
+    device: torch.device,
+    generator: torch.Generator | None = None,
+    order: str = "shuffle",
+    num_envs: int | None = None,
 ) -> Iterator[torch.Tensor]:
-    """A random permutation of range(batch_size), in ``num_minibatches`` equal chunks."""
+    """Flat sample indices (``t * N + n``) of each minibatch of one epoch.
+
+    ``order="shuffle"``: a random permutation of range(batch_size) in ``num_minibatches`` equal chunks.
+    ``order="envs"`` (reference RND, ppo_agent.py:366-395): minibatch k holds the whole trajectories of the
+    k-th contiguous block of ``num_envs / num_minibatches`` envs, in the same order every epoch.
+    """
+    if order == "envs":
+        if num_envs is None or num_envs % num_minibatches:
+            raise ValueError(
+                f"order='envs' needs num_envs ({num_envs}) divisible by num_minibatches ({num_minibatches})"
+            )
+        steps = batch_size // num_envs
+        flat = torch.arange(batch_size, device=device).view(steps, num_envs)
+        yield from (block.reshape(-1) for block in flat.chunk(num_minibatches, dim=1))
+        return
     perm = torch.randperm(batch_size, generator=generator).to(device)
     yield from perm.chunk(num_minibatches)

@@ -2,9 +2,10 @@
 
 A bonus owns its networks, optimiser and input statistics. The trainer calls, per rollout:
 
-1. :meth:`Bonus.score` once, after the rollout: update the input statistics with this rollout's
-   s_{t+1} (reference RND order), compute whatever the bonus stores per sample (the code z of
-   part-rnd, from the IDM as it was during the rollout), and return the raw bonus b_t (T, N).
+1. :meth:`Bonus.score` once, after the rollout: compute whatever the bonus stores per sample (the code
+   z of part-rnd, from the IDM as it was during the rollout), return the raw bonus b_t (T, N) scored
+   with the input statistics as they were, and only then fold the rollout into the statistics
+   (reference RND's order, ppo_agent.py:484-494).
 2. :meth:`Bonus.update` for every PPO minibatch of every epoch, after the PPO step on that same
    minibatch (Algorithm 1), with the flat indices ``t * N + n`` of the minibatch.
 
@@ -46,7 +47,7 @@ class Bonus(ABC):
 
     @abstractmethod
     def score(self, rollout: Rollout) -> torch.Tensor:
-        """Update statistics with the rollout, then return the raw bonus (T, N), >= 0, no grad."""
+        """The raw bonus (T, N), >= 0, no grad, scored with the statistics as they were; then fold the rollout in."""
 
     def update(self, rollout: Rollout, index: torch.Tensor) -> dict[str, torch.Tensor]:
         """One optimisation step on the samples ``index`` (flat t*N+n). Returns detached metrics."""

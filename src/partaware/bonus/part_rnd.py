@@ -131,17 +131,20 @@ class _IDMBonus(RNDBonus):
         idm_obs = rgb if self.cfg.idm_input == "rgb160" else next_frames
         self.code_norm.update(self.compute_codes(idm_obs))
 
-    def observe(self, rollout: Rollout) -> None:
+    def prepare(self, rollout: Rollout) -> None:
         # z_{t+1} from the current IDM (Algorithm 1); it is stored and reused by every update.
         T, N = rollout.num_steps, rollout.num_envs
         # A view, not an index: gathering all T*N RGB frames would copy 1.3 GB at 128 x 128.
         self.codes = self.compute_codes(self.idm_inputs.frames(rollout)[1:].flatten(0, 1))
-        super().observe(rollout)
-        self.code_norm.update(self.codes)
         if self.held_out is None:
             pick = torch.randperm(T * N, device=self.device)[:HELD_OUT]
             self.held_out = self.idm_inputs.next_states(rollout, pick).clone()
         self._held_before = self._held_out_views()
+
+    def observe(self, rollout: Rollout) -> None:
+        # After scoring, like the frame statistics: the code's statistics absorb the codes the bonus saw.
+        super().observe(rollout)
+        self.code_norm.update(self.codes)
 
     # -- training ------------------------------------------------------------------------------
     def update(self, rollout: Rollout, index: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -25,17 +25,22 @@ SCORE_CHUNK = (256, 2048)
 TRAIN_CHUNK = (128, 4096)
 
 
-class RNDNet(nn.Module):
-    """Target (``predictor=False``) or predictor network of RND.
+#: TensorFlow's leaky_relu slope, which reference RND's target and predictor use (torch's default is 0.01)
+LEAKY_SLOPE = 0.2
 
-    Convs: 32 8x8/4, 64 4x4/2, 64 3x3/1 with leaky ReLU; then the target has one linear layer to 512,
-    the predictor 512 ReLU, 512 ReLU, linear 512. ``extra_features`` > 0 joins a vector to the
-    flattened conv output before the first linear layer (the ``concat`` fusion of a code).
+
+class RNDNet(nn.Module):
+    """Target (``predictor=False``) or predictor network of RND (cnn_policy_param_matched.py:141-163).
+
+    Convs: 32 8x8/4, 64 4x4/2, 64 3x3/1 with leaky ReLU (slope 0.2, TensorFlow's default); then the
+    target has one linear layer to 512, the predictor 512 ReLU, 512 ReLU, linear 512. ``extra_features``
+    > 0 joins a vector to the flattened conv output before the first linear layer (the ``concat`` fusion
+    of a code).
     """
 
     def __init__(self, in_channels: int = 1, extra_features: int = 0, predictor: bool = False, out: int = 512):
         super().__init__()
-        self.convs = nature_convs(in_channels, activation=nn.LeakyReLU)
+        self.convs = nature_convs(in_channels, activation=lambda: nn.LeakyReLU(LEAKY_SLOPE))
         width = NATURE_FEATURES + extra_features
         if predictor:
             self.head = nn.Sequential(
@@ -88,9 +93,14 @@ class RNDBonus(Bonus):
         input, e.g. the code z): the whitened frame, and the extra vector of the ``concat`` fusion."""
         return self.obs_norm.normalize(frames), None
 
+    def prepare(self, rollout: Rollout) -> None:
+        """Compute what scoring needs beyond the frames (subclasses: the code z), before :meth:`score`."""
+
     def observe(self, rollout: Rollout) -> None:
-        """Fold this rollout's s_{t+1} into the input statistics (before scoring, as reference RND)."""
-        self.obs_norm.update(rollout.next_frames.flatten(0, 1))
+        """Fold this rollout into the input statistics, *after* it was scored (reference RND scores with the
+        old statistics, ppo_agent.py:484-489, then updates them with the rollout's frames s_0..s_{T-1},
+        the newest of each stack, lines 491-494; the predictor then trains with the updated ones)."""
+        self.obs_norm.update(rollout.obs[:-1, :, -1:].flatten(0, 1))
 
     def init_stats(self, next_frames: torch.Tensor, rgb: torch.Tensor | None) -> None:
         self.obs_norm.update(next_frames)
@@ -104,11 +114,12 @@ class RNDBonus(Bonus):
 
     @torch.no_grad()
     def score(self, rollout: Rollout) -> torch.Tensor:
-        self.observe(rollout)
+        self.prepare(rollout)
         T, N = rollout.num_steps, rollout.num_envs
         out = torch.empty(T * N, device=self.device)
         for idx in torch.arange(T * N, device=self.device).split(pass_size(self.device, *SCORE_CHUNK)):
             out[idx] = self.errors(*self.inputs(rollout, idx))
+        self.observe(rollout)  # after scoring: the reference order
         return out.view(T, N)
 
     def update(self, rollout: Rollout, index: torch.Tensor) -> dict[str, torch.Tensor]:

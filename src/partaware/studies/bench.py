@@ -132,7 +132,8 @@ def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str,
 
         # Updates in samples per second: PPO over one whole epoch of distinct minibatches (a single
         # repeated minibatch stays warm in cache and reads optimistic), the bonus nets on one.
-        epoch = [batch[i] for i in minibatches(cfg.batch_size, cfg.num_minibatches, dev)]
+        cut = minibatches(cfg.batch_size, cfg.num_minibatches, dev, order=cfg.minibatch_order, num_envs=cfg.num_envs)
+        epoch = [batch[i] for i in cut]
 
         def ppo_epoch():
             for part in epoch:
