@@ -35,7 +35,10 @@ def pretrained(tmp_path):
 
 
 BONUSES = [
-    (b, inp) for b in available() for inp in ("gray84", "rgb160") if not (b in ("none", "rnd") and inp == "rgb160")
+    (b, inp)
+    for b in available()
+    for inp in ("gray84", "rgb160")
+    if not (b in ("none", "rnd", "icm") and inp == "rgb160")
 ]
 
 
@@ -63,7 +66,8 @@ def test_every_bonus_honours_the_contract(tiny_cfg, pretrained, name, idm_input)
     for _ in range(30):
         last = bonus.update(ro, index)
     if name != "none":
-        assert last["rnd_loss"] < first["rnd_loss"]
+        key = "icm_loss" if name == "icm" else "rnd_loss"
+        assert last[key] < first[key]
         assert all(torch.isfinite(v) for v in last.values())
     diag = bonus.diagnostics(ro)
     assert all(isinstance(v, float) for v in diag.values())

@@ -11,7 +11,7 @@ from partaware.cli import main
 pytestmark = pytest.mark.ale
 
 
-@pytest.mark.parametrize("bonus", ["rnd", "none"])
+@pytest.mark.parametrize("bonus", ["rnd", "none", "icm"])
 def test_train_then_resume_on_seaquest(tmp_path, bonus):
     run = tmp_path / "run"
     args = [

@@ -49,6 +49,7 @@ def _fake(positions, rooms=None):
     frames = torch.zeros(n, 1, 84, 84, dtype=torch.uint8)
     return Transitions(
         frames=frames,
+        prev_frames=frames,
         idm_prev=frames,
         idm_next=frames,
         actions=torch.zeros(n, dtype=torch.long),
@@ -100,14 +101,14 @@ def test_tiny_experiment_end_to_end(tmp_path):
         evals=2,
         seeds=(1,),
     )
-    variants = (VARIANTS[0], VARIANTS[3], VARIANTS[-1])  # rnd, part-rnd n=1, oracle
+    variants = tuple(v for v in VARIANTS if v.name in ("rnd", "icm", "part-rnd n=1", "oracle"))
     result = run_novelty(
         "maze", "SpriteMaze", settings, tmp_path, variants=variants, progress=False, log=lambda _: None
     )
     for name in ("novelty.json", "novelty.md", "novelty.png"):
         assert (tmp_path / name).stat().st_size > 0
     saved = json.loads((tmp_path / "novelty.json").read_text())
-    assert [e["variant"] for e in saved["table"]] == ["rnd", "part-rnd n=1", "oracle"]
+    assert [e["variant"] for e in saved["table"]] == ["rnd", "icm", "part-rnd n=1", "oracle"]
     by_name = {e["variant"]: e for e in result["table"]}
     assert all(0.0 <= e["auc"] <= 1.0 for e in result["table"])
     assert len(result["runs"][0]["curve"]) == 2

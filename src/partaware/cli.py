@@ -356,6 +356,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         help="torch threads (0 = default)",
     )
+    nov.add_argument(
+        "--variants",
+        nargs="+",
+        metavar="V",
+        default=None,
+        help="rows to run (default: all): rnd, icm, feature-rnd, soft-rnd, 'part-rnd n=1', 'part-rnd n=3', "
+        "'part-rnd n=5', 'part-rnd n=20', oracle",
+    )
     nov.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
     return parser
 
@@ -384,9 +392,18 @@ def _compare(args: argparse.Namespace) -> int:
 def _novelty(args: argparse.Namespace) -> int:
     import dataclasses as dc
 
-    from .studies.novelty import FULL, QUICK, run_novelty
+    from .studies.novelty import FULL, QUICK, VARIANTS, run_novelty
 
     settings = QUICK if args.quick else FULL
+    variants = VARIANTS
+    if args.variants:
+        known = {v.name: v for v in VARIANTS}
+        unknown = [name for name in args.variants if name not in known]
+        if unknown:
+            raise UsageError(
+                f"--variants: unknown {', '.join(map(repr, unknown))}; choose from {', '.join(map(repr, known))}"
+            )
+        variants = tuple(known[name] for name in args.variants)
     changes: dict[str, Any] = {}
     for name in ("transitions", "idm_steps", "predictor_steps"):
         if getattr(args, name) is not None:
@@ -429,6 +446,7 @@ def _novelty(args: argparse.Namespace) -> int:
             args.split_x,
             bonus_lr=args.bonus_lr,
             progress=args.progress,
+            variants=variants,
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from None

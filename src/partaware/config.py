@@ -45,7 +45,7 @@ RESUME_OVERRIDES = (
     "keep_checkpoints",
 )
 
-BONUS_CHOICES = ("none", "rnd", "part-rnd", "soft-rnd", "feature-rnd", "fixed-feature-rnd")
+BONUS_CHOICES = ("none", "rnd", "part-rnd", "soft-rnd", "feature-rnd", "icm", "fixed-feature-rnd")
 
 
 @dataclass
@@ -150,6 +150,9 @@ class TrainConfig:
         choices=("channel", "concat"),
     )
     fixed_encoder: str | None = _f(None, "pretrained IDM checkpoint for fixed-feature-rnd")
+
+    # --- ICM (Pathak et al. 2017; the Rainbow+ICM row of Table II) ------------------------------
+    icm_beta: float = _f(0.2, "ICM's loss is (1 - beta) * L_inverse + beta * L_forward (Pathak's beta: 0.2)")
 
     # --- system -------------------------------------------------------------------------------
     device: str = _f("auto", "torch device: auto, cpu, cuda, cuda:1, ...")
@@ -271,6 +274,7 @@ def validate(cfg: TrainConfig) -> None:
     need(0.0 < cfg.idm_update_proportion <= 1.0, "--idm-update-proportion must be in (0, 1]")
     need(cfg.clip_coef > 0, "--clip-coef must be > 0")
     need(0.0 <= cfg.gae_lambda <= 1.0, "--gae-lambda must be in [0, 1]")
+    need(0.0 <= cfg.icm_beta <= 1.0, "--icm-beta must be in [0, 1]")
     for name in ("gamma", "int_gamma"):
         value = getattr(cfg, name)
         need(value is None or 0.0 <= value <= 1.0, f"--{name.replace('_', '-')} must be in [0, 1]")

@@ -60,24 +60,28 @@ class Bonus(ABC):
         return {}
 
     # -- frames outside a rollout (studies: novelty, stability) ------------------------------------
-    # The same networks, statistics and losses as in training, on batches of states that no rollout
+    # The same networks, statistics and losses as in training, on batches of transitions that no rollout
     # produced. ``frames`` is the newest gray frame of s_{t+1}, (B, 1, 84, 84) uint8; ``extra`` the
     # bonus's extra input for those states (the code z, alpha or f): from :meth:`extra_input`, or any
-    # tensor of the same shape (a study's oracle code).
+    # tensor of the same shape (a study's oracle code). A bonus of transitions (ICM) also needs
+    # ``prev_frames``, the newest gray frame of s_t, and ``actions``, a_t (B,); the others ignore them.
     def extra_input(self, idm_frames: torch.Tensor) -> torch.Tensor | None:
         """The extra input for states whose IDM view is ``idm_frames`` (B, C, H, W) uint8, from the
         bonus's current IDM; None for a bonus without one."""
         return None
 
-    def observe_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> None:
+    def observe_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any) -> None:
         """Fold the states into the input statistics."""
 
-    def score_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+    def score_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any) -> torch.Tensor:
         """The raw bonus of each state (B,), no gradient."""
         return torch.zeros(frames.shape[0], device=frames.device)
 
-    def train_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> dict[str, float]:
-        """One optimiser step of the bonus's learner on all of the states; returns its loss."""
+    def train_frames(
+        self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any
+    ) -> dict[str, float]:
+        """One optimiser step of the bonus's learner on all of the states; returns its losses, the one it
+        minimises under ``"loss"``."""
         return {}
 
     def diagnostics(self, rollout: Rollout) -> dict[str, float]:

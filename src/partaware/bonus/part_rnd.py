@@ -170,14 +170,16 @@ class _IDMBonus(RNDBonus):
     def extra_input(self, idm_frames: torch.Tensor) -> torch.Tensor:
         return self.compute_codes(idm_frames)
 
-    def observe_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> None:
+    def observe_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any) -> None:
         super().observe_frames(frames)
         self.code_norm.update(self._need_extra(extra))
 
-    def score_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+    def score_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any) -> torch.Tensor:
         return super().score_frames(frames, self._need_extra(extra))
 
-    def train_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> dict[str, float]:
+    def train_frames(
+        self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any
+    ) -> dict[str, float]:
         return super().train_frames(frames, self._need_extra(extra))
 
     def _need_extra(self, extra: torch.Tensor | None) -> torch.Tensor:

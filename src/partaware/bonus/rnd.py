@@ -150,23 +150,25 @@ class RNDBonus(Bonus):
         return {"rnd": (self.predictor_step, self.cfg.update_proportion)}
 
     # -- frames outside a rollout ------------------------------------------------------------------
-    def observe_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> None:
+    def observe_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any) -> None:
         self.obs_norm.update(frames)
 
     @torch.no_grad()
-    def score_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+    def score_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any) -> torch.Tensor:
         out = [
             self.errors(*self.net_input(frames[idx], None if extra is None else extra[idx]))
             for idx in torch.arange(frames.shape[0], device=frames.device).split(pass_size(self.device, *SCORE_CHUNK))
         ]
         return torch.cat(out) if out else torch.empty(0, device=self.device)
 
-    def train_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None) -> dict[str, float]:
+    def train_frames(
+        self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any
+    ) -> dict[str, float]:
         index = torch.arange(frames.shape[0], device=frames.device)
         loss = self._predictor_step(
             lambda part: self.net_input(frames[part], None if extra is None else extra[part]), index
         )
-        return {"rnd_loss": loss.item()}
+        return {"rnd_loss": loss.item(), "loss": loss.item()}
 
     # -- checkpoint ----------------------------------------------------------------------------
     def modules(self) -> dict[str, nn.Module]:

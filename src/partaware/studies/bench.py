@@ -195,14 +195,14 @@ def run_bench(
     ctx = mp.get_context("spawn")
     results = []
     for bonus in bonuses:
-        for idm_input in idm_inputs if bonus not in ("none", "rnd") else [idm_inputs[0]]:
+        for idm_input in idm_inputs if bonus not in ("none", "rnd", "icm") else [idm_inputs[0]]:
             cfg = resolve(dataclasses.replace(base, bonus=bonus, idm_input=idm_input))
             queue = ctx.Queue()
             proc = ctx.Process(target=_child, args=(queue, cfg.to_dict(), iterations, init_iters))
             proc.start()
             res = queue.get()
             proc.join()
-            if bonus in ("none", "rnd"):
+            if bonus in ("none", "rnd", "icm"):
                 res["idm_input"] = None
             results.append(res)
             print(format_row(res), flush=True)
@@ -239,6 +239,7 @@ COLUMNS = [
     ("ppo_samples_per_s", "PPO smp/s", "{:.0f}"),
     ("rnd_samples_per_s", "RND smp/s", "{:.0f}"),
     ("idm_samples_per_s", "IDM smp/s", "{:.0f}"),
+    ("icm_samples_per_s", "ICM smp/s", "{:.0f}"),
     ("parts_limit_sps", "limit SPS", "{:.0f}"),
     ("full_loop_sps", "full SPS", "{:.0f}"),
     ("full_over_limit", "full/limit", "{:.2f}"),

@@ -53,6 +53,7 @@ class Transitions:
     """B transitions; the frame/position entries describe s_{t+1}, the state the bonus scores."""
 
     frames: torch.Tensor  # uint8 (B, 1, 84, 84): newest gray frame of s_{t+1}, RND's input
+    prev_frames: torch.Tensor  # uint8 (B, 1, 84, 84): newest gray frame of s_t (ICM's other input)
     idm_prev: torch.Tensor  # uint8 (B, C, H, W): IDM view of s_t
     idm_next: torch.Tensor  # uint8 (B, C, H, W): IDM view of s_{t+1}
     actions: torch.Tensor  # int64 (B,)
@@ -101,6 +102,7 @@ def _kept(
     keep = ~done
     return Transitions(
         frames=torch.from_numpy(obs[keep, -1:].copy()),
+        prev_frames=torch.from_numpy(obs[keep, -2:-1].copy()),  # the stack shifted: s_t's newest frame
         idm_prev=torch.from_numpy(view[keep].copy()),
         idm_next=torch.from_numpy(next_view[keep].copy()),
         actions=torch.from_numpy(actions[keep].astype(np.int64)),
@@ -219,6 +221,7 @@ class Variant:
 
 VARIANTS = (
     Variant("rnd", "rnd"),
+    Variant("icm", "icm"),
     Variant("feature-rnd", "feature-rnd"),
     Variant("soft-rnd", "soft-rnd"),
     Variant("part-rnd n=1", "part-rnd", 1),
@@ -265,8 +268,8 @@ FULL = Settings(
 )
 
 
-def _score(bonus: Any, frames: torch.Tensor, codes: torch.Tensor | None) -> np.ndarray:
-    return bonus.score_frames(frames, codes).cpu().numpy()
+def _score(bonus: Any, data: Transitions, codes: torch.Tensor | None) -> np.ndarray:
+    return bonus.score_frames(data.frames, codes, prev_frames=data.prev_frames, actions=data.actions).cpu().numpy()
 
 
 def train_idm(
@@ -326,10 +329,12 @@ def run_variant(
     started = time.perf_counter()
     for step in range(1, settings.predictor_steps + 1):
         idx = torch.randint(len(split.train), (settings.predictor_batch,), generator=gen)
-        step_loss = bonus.train_frames(split.train.frames[idx], None if train_codes is None else train_codes[idx])
-        losses.append(step_loss["rnd_loss"])
+        batch = split.train[idx]
+        step_loss = bonus.train_frames(batch.frames, None if train_codes is None else train_codes[idx],
+                                       prev_frames=batch.prev_frames, actions=batch.actions)  # fmt: skip
+        losses.append(step_loss["loss"])
         if step % eval_every == 0 or step == settings.predictor_steps:
-            fam, nov = _score(bonus, split.familiar.frames, fam_codes), _score(bonus, split.novel.frames, nov_codes)
+            fam, nov = _score(bonus, split.familiar, fam_codes), _score(bonus, split.novel, nov_codes)
             curve.append({"step": step, "loss": float(np.mean(losses[-eval_every:])), "auc": roc_auc(nov, fam)})
     never = split.never_seen.numpy()
     return {
