@@ -65,7 +65,7 @@ def test_reset_after_obs_init_starts_the_learner_at_the_start(tiny_cfg):
     tr = Trainer(cfg, env=SpriteMazeVecEnv(cfg.num_envs))
     tr.init_observation_stats()
     assert (tr.env.positions() == 0).all() and (tr.episodes.lengths == 0).all()
-    cfg = tiny_cfg(game="SpriteMaze", bonus="rnd", obs_norm_init_iters=2)
+    cfg = tiny_cfg(game="SpriteMaze", bonus="rnd", reset_after_obs_init=False, obs_norm_init_iters=2)
     tr = Trainer(cfg, env=SpriteMazeVecEnv(cfg.num_envs))
     tr.init_observation_stats()
     assert (tr.env.positions() != 0).any()

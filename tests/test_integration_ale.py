@@ -101,7 +101,10 @@ def _check_diagnostics(run, idm_trained=True):
 
 def test_part_rnd_rgb160_writes_diagnostics_and_attention_figure(part_rnd_run, tmp_path):
     row = _check_diagnostics(part_rnd_run)
-    assert row["code/ones_per_map"] == 1.0
+    # n = 1; more ones only where the map ties at its top value (Eq. 13 taken literally): the held-out
+    # frames come from the first rollout, which starts at the reset screen, whose uniform water gives
+    # equal attention logits in several cells
+    assert 1.0 <= row["code/ones_per_map"] < 49.0
     out = tmp_path / "att.png"
     assert main(["attention", str(part_rnd_run), "--out", str(out), "--frames", "2"]) == 0
     assert out.stat().st_size > 10_000 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -120,7 +123,7 @@ def test_ablations_run_on_seaquest(tmp_path, bonus, extra):
     assert main(["train", *TINY, "--bonus", bonus, *extra, "--run-dir", str(run)]) == 0
     row = _check_diagnostics(run)
     if bonus == "part-rnd":
-        assert row["code/ones_per_map"] == 20.0
+        assert 20.0 <= row["code/ones_per_map"] < 49.0  # ties at the 20th value add ones (Eq. 13 literally)
 
 
 def test_fixed_feature_rnd_from_a_pretrained_encoder(part_rnd_run, tmp_path):
