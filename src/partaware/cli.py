@@ -133,6 +133,13 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--overwrite", action="store_true", help="delete an existing run directory first instead of refusing"
     )
+    train.add_argument(
+        "--config",
+        metavar="FILE",
+        default=None,
+        type=_checked(checks.check_input_file, "config"),
+        help="start a new run from a saved config.json; the flags given override its values",
+    )
     _add_config_flags(train)
 
     att = sub.add_parser(
@@ -265,6 +272,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--jobs", type=_int("jobs", 1, 256), default=1, help="runs trained at the same time (default: 1)")
     p.add_argument(
+        "--address",
+        default=None,
+        help="join this Ray cluster (HOST:PORT or auto; default: $RAY_ADDRESS, else a local Ray on this machine)",
+    )
+    p.add_argument(
+        "--max-retries",
+        type=_int("max_retries", 0, 100),
+        default=2,
+        help="retries of a failed run, each resuming from its last checkpoint (default: 2)",
+    )
+    p.add_argument(
         "--out", default=None, type=_out_dir("out"), help="comparison directory (default: runs/compare-<game>)"
     )
     p.add_argument(
@@ -286,6 +304,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=True,
         help="show the overall progress bar (runs done / total; default: on)",
     )
+
+    _add_sweep_parser(sub)
 
     nov = sub.add_parser(
         "novelty",
@@ -358,6 +378,95 @@ def build_parser() -> argparse.ArgumentParser:
     )
     nov.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
     return parser
+
+
+def _sweep_preset(text: str) -> str:
+    from .studies.sweep import SWEEP_PRESETS
+
+    if text not in SWEEP_PRESETS:
+        raise argparse.ArgumentTypeError(f"unknown preset {text!r}; choose from {', '.join(SWEEP_PRESETS)}")
+    return text
+
+
+def _sweep_set(text: str) -> tuple[str, list[Any]]:
+    from .studies.sweep import parse_set
+
+    try:
+        return parse_set(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--set ")) from None
+
+
+def _add_sweep_parser(sub: Any) -> None:
+    from .studies.sweep import SWEEP_PRESETS
+
+    p = sub.add_parser(
+        "sweep",
+        help="train a grid of runs (games x bonuses x seeds x any train flag) on Ray, locally or on a cluster",
+        description="Train every trial of a grid as an ordinary `partaware train` run directory OUT/<trial> "
+        "(finished trials are skipped, unfinished ones resumed, a failed one retried from its last checkpoint). "
+        "Runs on an embedded local Ray unless --address (or RAY_ADDRESS) names a cluster. Needs the sweep extra: "
+        'pip install -e ".[sweep]".',
+    )
+    p.add_argument(
+        "--preset",
+        type=_sweep_preset,
+        default=None,
+        help=f"a predefined sweep: {', '.join(SWEEP_PRESETS)} (see README); the flags below change it",
+    )
+    p.add_argument(
+        "--file",
+        type=_checked(checks.check_input_file, "file"),
+        default=None,
+        help="a sweep file (.toml, or .yaml): preset, games, bonuses, seeds, set = {field = value or [values]}, "
+        "[[variants]]",
+    )
+    p.add_argument("--game", nargs="+", type=_game, metavar="G", default=None, help="games (an axis)")
+    p.add_argument("--bonus", nargs="+", choices=BONUS_CHOICES, metavar="B", default=None, help="bonuses (an axis)")
+    p.add_argument("--seeds", nargs="+", type=_seed("seeds"), metavar="S", default=None, help="seeds (an axis)")
+    p.add_argument(
+        "--set",
+        action="append",
+        type=_sweep_set,
+        default=[],
+        metavar="FIELD=V[,V...]",
+        help="any train flag, one value or an axis of several, e.g. --set idm_lr=1e-4,1e-3 (repeatable)",
+    )
+    p.add_argument("--total-steps", type=_int("total_steps", 1, 10**13), default=None, help="budget of every trial")
+    p.add_argument("--out", default=None, type=_out_dir("out"), help="sweep folder (default: runs/sweep-<preset>)")
+    p.add_argument(
+        "--address",
+        default=None,
+        help="join this Ray cluster (HOST:PORT as `ray start --head` prints it, or auto; default: "
+        "$RAY_ADDRESS, else an embedded local Ray)",
+    )
+    p.add_argument(
+        "--cpus-per-trial",
+        type=_float("cpus_per_trial", 0.0, low_open=True),
+        default=1.0,
+        help="CPUs Ray reserves per trial; also the trial's torch and ALE thread counts unless --set gives them",
+    )
+    p.add_argument(
+        "--gpus-per-trial",
+        type=_float("gpus_per_trial", 0.0),
+        default=0.0,
+        help="GPUs per trial; a fraction (0.25) lets several small trials share one card",
+    )
+    p.add_argument(
+        "--max-retries",
+        type=_int("max_retries", 0, 100),
+        default=2,
+        help="retries of a failed trial, each resuming from its last checkpoint",
+    )
+    p.add_argument(
+        "--max-concurrent", type=_int("max_concurrent", 1, 100_000), default=None, help="trials running at once"
+    )
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from .studies.sweep import run
+
+    return run(args)
 
 
 def _compare(args: argparse.Namespace) -> int:
@@ -509,6 +618,8 @@ def _pretrain_idm(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     # The order (issue 16): check everything, then delete (--overwrite), then work.
     given = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig) if hasattr(args, f.name)}
+    if args.resume is not None and args.config is not None:
+        raise UsageError("--resume continues a run with its own config.json; --config starts a new one: pass one")
     if args.resume is not None:
         run_dir = Path(args.resume)
         if not run_dir.is_dir():
@@ -530,6 +641,13 @@ def _train(args: argparse.Namespace) -> int:
             validate(cfg)
         except ConfigError as exc:
             raise UsageError(f"--resume {run_dir}: config.json: {exc}") from None
+    elif args.config is not None:  # a saved config.json, with the flags given on top (issue 13)
+        try:
+            saved = load_json(args.config)
+        except ConfigError as exc:
+            raise UsageError(f"--config {exc}") from None
+        cfg = resolve(dataclasses.replace(saved, **given))
+        validate(cfg)
     else:
         cfg = resolve(TrainConfig(**given))
         validate(cfg)
@@ -604,6 +722,7 @@ COMMANDS = {
     "bench": _bench,
     "novelty": _novelty,
     "compare": _compare,
+    "sweep": _sweep,
 }
 
 

@@ -55,7 +55,7 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def library_versions() -> dict[str, str]:
+def library_versions() -> dict[str, Any]:
     import ale_py
     import gymnasium
 
@@ -67,6 +67,38 @@ def library_versions() -> dict[str, str]:
         "gymnasium": gymnasium.__version__,
         "ale_py": ale_py.__version__,
         "platform": platform.platform(),
+        **provenance(),
+    }
+
+
+def provenance() -> dict[str, Any]:
+    """What else made a run (issue 13): the git commit of the code and whether its tree was dirty (None
+    without git or outside a checkout), the command line, the GPU, CUDA and cuDNN (None without them), and
+    every installed package as name==version."""
+    import subprocess
+    from importlib import metadata
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(
+                ["git", *args], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=10, check=True
+            )
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return done.stdout
+
+    commit = git("rev-parse", "HEAD")
+    status = git("status", "--porcelain", "--untracked-files=no") if commit else None
+    cuda = torch.cuda.is_available()
+    packages = {(d.metadata["Name"] or "?", d.version) for d in metadata.distributions()}
+    return {
+        "git_commit": commit.strip() if commit else None,
+        "git_dirty": None if status is None else bool(status.strip()),
+        "command": list(sys.argv),
+        "gpu": torch.cuda.get_device_name(0) if cuda else None,
+        "cuda": torch.version.cuda if cuda else None,
+        "cudnn": torch.backends.cudnn.version() if cuda and torch.backends.cudnn.is_available() else None,
+        "packages": sorted(f"{name}=={version}" for name, version in packages),
     }
 
 

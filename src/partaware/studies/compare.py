@@ -1,9 +1,10 @@
 """``partaware compare``: a budgeted multi-seed comparison of exploration bonuses.
 
-Every (bonus, seed) pair is one ordinary ``partaware train`` run in ``OUT/<bonus>-s<seed>``, launched as
-a child process. A run that reached the budget is skipped, one that exists but did not finish is
-continued with ``train --resume``, so a comparison that was killed is finished by running the same
-command again. The analysis (:func:`summarise`) reads nothing but the run directories:
+Every (bonus, seed) pair is one ordinary ``partaware train`` run in ``OUT/<bonus>-s<seed>``, a trial of the
+sweep engine (:mod:`.sweep`: child processes on Ray). A run that reached the budget is skipped, one that
+exists but did not finish is continued with ``train --resume`` (so is a failed one, when it is retried), so a
+comparison that was killed is finished by running the same command again.
+The analysis (:func:`summarise`) reads nothing but the run directories:
 
 * coverage: ``coverage/cells`` of metrics.jsonl (distinct position cells visited so far) vs ``global_step``,
 * first-goal time: the ``global_step`` of the first episode in episodes.jsonl with return > 0
@@ -21,21 +22,18 @@ import dataclasses
 import json
 import math
 import os
-import shlex
-import signal
 import statistics
-import subprocess
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from .. import stats
-from ..config import BONUS_CHOICES, RESUME_OVERRIDES, TrainConfig, load_json, resolve, validate
+from ..config import BONUS_CHOICES, TrainConfig, resolve, validate
 from ..errors import ConfigError
 from ..fileio import save_figure_atomic, write_text_atomic
 from ..metrics import read_jsonl
+from . import sweep
 
 DEFAULT_BONUSES = ("none", "rnd", "part-rnd")
 DEFAULT_SEEDS = (1, 2, 3)
@@ -50,7 +48,7 @@ COMPARE_FILE = "compare.json"
 SUMMARY_JSON = "summary.json"
 SUMMARY_MD = "summary.md"
 FIGURE = "compare.png"
-LOG_DIR = "logs"
+LOG_DIR = sweep.LOG_DIR
 #: flags of ``train`` that the comparison sets itself (per run) and so may not come in through --train-arg
 _OWN_FLAGS = {
     "game": "--game",
@@ -60,27 +58,37 @@ _OWN_FLAGS = {
     "total_steps": "--total-steps",
     "run_dir": "--out",
 }
-_TAIL_LINES = 25
 
 
 def run(args: argparse.Namespace) -> int:
-    """Execute ``partaware compare``. ``args`` holds the CLI's options, with ``train_tokens`` and
-    ``train_given`` the --train-arg tokens and the train fields they set. Bad input raises
-    :class:`ConfigError`, one line."""
+    """Execute ``partaware compare``. ``args`` holds the CLI's options, with ``train_given`` the train fields
+    that --train-arg set. Bad input raises :class:`ConfigError`, one line, before anything is created. The runs
+    go through the sweep engine (:mod:`.sweep`, on Ray), which skips finished runs, resumes unfinished ones and
+    retries a failed one from its last checkpoint."""
     if args.plot_only:
         return _plot_only(args)
     plan = _plan(args)
+    sweep.require_ray()
+    address = sweep.check_address(args.address)
     out: Path = plan["out"]
     out.mkdir(parents=True, exist_ok=True)
     _write_json(
         out / COMPARE_FILE, {k: plan[k] for k in ("game", "bonuses", "seeds", "total_steps", "num_envs", "train_args")}
     )
-    failed = _execute(plan["runs"], plan["jobs"], out / LOG_DIR, plan["progress"])
+    failed = sweep.execute(
+        plan["trials"],
+        out,
+        address=address,
+        max_retries=args.max_retries,
+        max_concurrent=plan["jobs"],
+        record={"command": sys.argv, "compare": True},
+        stream=None if plan["progress"] else open(os.devnull, "w"),
+    )
     summary = summarise(out, bonuses=plan["bonuses"], seeds=plan["seeds"], total_steps=plan["total_steps"])
     _report(summary, out)
     if failed:
         print(
-            f"partaware: error: {len(failed)} of {len(plan['runs'])} runs failed: {', '.join(failed)} "
+            f"partaware: error: {len(failed)} of {len(plan['trials'])} runs failed: {', '.join(failed)} "
             f"(logs in {out / LOG_DIR}); run the same command again to retry them",
             file=sys.stderr,
         )
@@ -150,7 +158,10 @@ def _plan(args: argparse.Namespace) -> dict[str, Any]:
         # episodes (spread over the maze) while `none`, which has no random phase, starts at the start.
         given["reset_after_obs_init"] = True
         tokens = [*tokens, "--reset-after-obs-init"]
-    base = resolve(TrainConfig(game=game, num_envs=args.num_envs, total_steps=max(total, 1), **given))
+    given.setdefault("torch_threads", 1)  # several runs share the machine's cores
+    base = resolve(
+        TrainConfig(game=game, num_envs=args.num_envs, total_steps=max(total, 1), **{**given, "progress": False})
+    )
     if total < base.batch_size:
         raise ConfigError(
             f"--total-steps {total} is less than one rollout (num_envs x num_steps = "
@@ -160,47 +171,13 @@ def _plan(args: argparse.Namespace) -> dict[str, Any]:
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} exists and is not a directory")
 
-    threads = [] if "torch_threads" in given else ["--torch-threads", "1"]
-    resume_flags = [tok for k in RESUME_OVERRIDES if k in given and k != "total_steps" for tok in _as_flag(k, given[k])]
-    runs = []
+    trials = []
     for bonus in bonuses:
         for seed in seeds:
             name = f"{bonus}-s{seed}"
-            run_dir = out / name
-            cfg = dataclasses.replace(base, bonus=bonus, seed=seed, run_dir=str(run_dir))
+            cfg = dataclasses.replace(base, bonus=bonus, seed=seed, run_dir=str(out / name))
             validate(cfg)
-            state = _run_state(run_dir, cfg)
-            if state == "start":
-                cmd = [
-                    "train",
-                    "--game",
-                    game,
-                    "--bonus",
-                    bonus,
-                    "--seed",
-                    str(seed),
-                    "--num-envs",
-                    str(args.num_envs),
-                    "--total-steps",
-                    str(total),
-                    "--run-dir",
-                    str(run_dir),
-                    *tokens,
-                    *threads,
-                    "--no-progress",
-                ]
-            else:
-                cmd = [
-                    "train",
-                    "--resume",
-                    str(run_dir),
-                    "--total-steps",
-                    str(total),
-                    *resume_flags,
-                    *threads,
-                    "--no-progress",
-                ]
-            runs.append({"name": name, "bonus": bonus, "seed": seed, "dir": run_dir, "state": state, "args": cmd})
+            trials.append(sweep.Trial(name, cfg, {}, state=sweep.run_state(out / name, cfg, "this comparison")))
     return {
         "out": out,
         "game": game,
@@ -210,167 +187,9 @@ def _plan(args: argparse.Namespace) -> dict[str, Any]:
         "num_envs": args.num_envs,
         "train_args": tokens,
         "jobs": args.jobs,
-        "runs": runs,
+        "trials": trials,
         "progress": getattr(args, "progress", True),
     }
-
-
-def _as_flag(name: str, value: Any) -> list[str]:
-    if isinstance(value, bool):
-        return [_flag(name) if value else "--no-" + name.replace("_", "-")]
-    return [_flag(name), str(value)]
-
-
-def _run_state(run_dir: Path, want: TrainConfig) -> str:
-    """'done', 'resume' or 'start' for a run directory; refuses one that belongs to another experiment."""
-    if run_dir.exists() and not run_dir.is_dir():
-        raise ConfigError(f"{run_dir} exists and is not a directory")
-    if not run_dir.is_dir() or not any(run_dir.iterdir()):
-        return "start"
-    if not (run_dir / "config.json").is_file():
-        raise ConfigError(f"{run_dir} exists but has no config.json (not a partaware run); move it away")
-    try:
-        have = load_json(run_dir / "config.json")
-    except (ValueError, TypeError) as exc:
-        raise ConfigError(f"{run_dir}/config.json is unreadable: {exc}") from None
-    for f in dataclasses.fields(TrainConfig):
-        if f.name in RESUME_OVERRIDES or f.name == "run_dir":
-            continue
-        if getattr(have, f.name) != getattr(want, f.name):
-            raise ConfigError(
-                f"{run_dir} was trained with {_flag(f.name)} {getattr(have, f.name)!r} but this "
-                f"comparison asks for {getattr(want, f.name)!r}; use another --out or remove {run_dir}"
-            )
-    last = _last_step(run_dir)
-    return "done" if last is not None and last >= want.total_steps else "resume"
-
-
-# ---------------------------------------------------------------------------------------------
-# running the children
-def _child_env() -> dict[str, str]:
-    env = dict(os.environ)
-    src = str(Path(__file__).resolve().parents[2])  # src/: the children import this very copy of partaware
-    env["PYTHONPATH"] = src + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    return env
-
-
-def _child_command(r: dict[str, Any]) -> list[str]:
-    # `python -m partaware.cli` works: cli.py ends in `if __name__ == "__main__": sys.exit(main())`.
-    return [sys.executable, "-m", "partaware.cli", *r["args"]]
-
-
-def _execute(runs: list[dict[str, Any]], jobs: int, log_dir: Path, progress: bool) -> list[str]:
-    """Train the runs not yet done, ``jobs`` at a time; returns the names of those that failed."""
-    from tqdm import tqdm
-
-    todo = [r for r in runs if r["state"] != "done"]
-    log_dir.mkdir(parents=True, exist_ok=True)
-    bar = tqdm(
-        total=len(runs),
-        initial=len(runs) - len(todo),
-        unit="run",
-        desc="compare",
-        dynamic_ncols=True,
-        disable=not progress,
-        file=sys.stderr,
-    )
-    running: list[tuple[dict[str, Any], subprocess.Popen, Any, Any]] = []
-    failed: list[str] = []
-    env = _child_env()
-
-    def launch(r: dict[str, Any]) -> None:
-        out_fh = open(log_dir / f"{r['name']}.out", "a")
-        err_fh = open(log_dir / f"{r['name']}.err", "a")
-        stamp = f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} {r['state']}: partaware {shlex.join(r['args'])}\n"
-        for fh in (out_fh, err_fh):
-            fh.write(stamp)
-            fh.flush()
-        # A session of its own: a Ctrl-C on the terminal reaches compare only, which then asks each child
-        # once (SIGTERM) to checkpoint and stop; a second signal would make the trainer stop without one.
-        proc = subprocess.Popen(
-            _child_command(r), stdout=out_fh, stderr=err_fh, stdin=subprocess.DEVNULL, env=env, start_new_session=True
-        )
-        running.append((r, proc, out_fh, err_fh))
-
-    def names() -> str:
-        return ", ".join(r["name"] for r, *_ in running)
-
-    previous = _sigterm_as_interrupt()
-    try:
-        while todo or running:
-            while todo and len(running) < jobs:
-                launch(todo.pop(0))
-                bar.set_postfix_str(names())
-            time.sleep(0.2)
-            for item in list(running):
-                r, proc, out_fh, err_fh = item
-                if proc.poll() is None:
-                    continue
-                running.remove(item)
-                out_fh.close()
-                err_fh.close()
-                if proc.returncode != 0:
-                    failed.append(r["name"])
-                    tail = _tail(log_dir / f"{r['name']}.err", _TAIL_LINES)
-                    tqdm.write("".join(f"  {r['name']}| {line}\n" for line in tail), file=sys.stderr, end="")
-                    tqdm.write(
-                        f"partaware: error: run {r['name']} failed with exit status {proc.returncode} "
-                        f"(log: {log_dir / (r['name'] + '.err')}); continuing with the others",
-                        file=sys.stderr,
-                    )
-                bar.update(1)
-                bar.set_postfix_str(names())
-    except KeyboardInterrupt:
-        bar.close()
-        print(
-            f"partaware: interrupted; asking {len(running)} running run(s) to checkpoint and stop "
-            "(run the same command again to continue)",
-            file=sys.stderr,
-        )
-        for _, proc, _, _ in running:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        for _, proc, out_fh, err_fh in running:
-            try:
-                proc.wait()
-            except KeyboardInterrupt:  # a second Ctrl-C: do not wait for the checkpoints
-                for _, p, _, _ in running:
-                    if p.poll() is None:
-                        p.kill()
-            out_fh.close()
-            err_fh.close()
-        raise
-    finally:
-        _restore_sigterm(previous)
-        bar.close()
-    return failed
-
-
-def _sigterm_as_interrupt() -> Any:
-    def handler(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    try:
-        return signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread
-        return None
-
-
-def _restore_sigterm(previous: Any) -> None:
-    if previous is not None:
-        signal.signal(signal.SIGTERM, previous)
-
-
-def _tail(path: Path, n: int) -> list[str]:
-    """The last n lines of the newest attempt in a log (attempts start with a '--- ' header)."""
-    try:
-        lines = path.read_text(errors="replace").splitlines()
-    except OSError:
-        return []
-    starts = [i for i, line in enumerate(lines) if line.startswith("--- ")]
-    if starts:
-        lines = lines[starts[-1] + 1 :]
-    return lines[-n:]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -380,12 +199,6 @@ def _read_json(path: Path) -> Any:
         return json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
-
-
-def _last_step(run_dir: Path) -> int | None:
-    rows = read_jsonl(run_dir / "metrics.jsonl")
-    steps = [r["global_step"] for r in rows if isinstance(r.get("global_step"), (int, float))]
-    return int(max(steps)) if steps else None
 
 
 def _read_run(run_dir: Path, budget: int | None) -> dict[str, Any] | None:
