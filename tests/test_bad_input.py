@@ -189,6 +189,12 @@ BAD: list[tuple[str, list[str], str]] = [
     ("compare child flag", ["compare", "--train-arg=--device=banana", "--out", "cmp"], "torch device"),
     ("compare jobs", ["compare", "--jobs", "0", "--out", "cmp"], "must be >= 1"),
     ("compare total", ["compare", "--total-steps", "10", "--out", "cmp"], "less than one rollout"),
+    # -- sweep (more in test_sweep.py)
+    ("sweep preset", ["sweep", "--preset", "table9", "--out", "sw"], "unknown preset"),
+    ("sweep set flag", ["sweep", "--set", "no_such=1", "--out", "sw"], "no such train flag"),
+    ("sweep address", ["sweep", "--preset", "smoke", "--address", "127.0.0.1:1", "--out", "sw"], "no Ray cluster"),
+    ("train config missing", ["train", "--config", "nope.json"], "no such file"),
+    ("train config not json", ["train", "--config", "notes.txt", "--run-dir", "x"], "not a readable config.json"),
     # -- the command itself
     ("no command", [], "required"),
     ("unknown command", ["fly"], "invalid choice"),

@@ -1,11 +1,10 @@
 """`partaware compare`: the analysis on hand-made run directories, input errors, and tiny real comparisons
-(run, skip when finished, resume when unfinished, a failing child)."""
+through the sweep engine on local Ray (run, skip when finished, resume when unfinished, a failing child)."""
 
 from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -15,7 +14,7 @@ from partaware.cli import dispatch
 from partaware.cli import main as cli_main
 from partaware.config import TrainConfig, resolve, save_json
 from partaware.errors import UserError
-from partaware.studies import compare
+from partaware.studies import compare, sweep
 
 TINY_TRAIN = ["--num-steps", "16", "--num-minibatches", "2", "--update-epochs", "1", "--obs-norm-init-iters", "1"]
 TINY = ["--game", "SpriteMaze", "--num-envs", "4", "--no-progress", *[f"--train-arg={a}" for a in TINY_TRAIN]]
@@ -147,6 +146,7 @@ def test_out_is_a_file_and_foreign_run_dirs_are_refused(tmp_path):
 
 # -- real (tiny) comparisons ------------------------------------------------------------------
 def test_end_to_end_then_skip_finished(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("ray")
     out = tmp_path / "cmp"
     argv = [
         *TINY,
@@ -180,9 +180,9 @@ def test_end_to_end_then_skip_finished(tmp_path, monkeypatch, capsys):
     before = {p: p.stat().st_mtime_ns for p in out.glob("*/metrics.jsonl")}
 
     def no_launch(*a, **k):
-        raise AssertionError("a finished run was launched again")
+        raise AssertionError("Ray was started although every run is finished")
 
-    monkeypatch.setattr(compare.subprocess, "Popen", no_launch)
+    monkeypatch.setattr(sweep, "connect", no_launch)
     start = time.perf_counter()
     assert run_compare(argv) == 0
     assert time.perf_counter() - start < 10
@@ -193,6 +193,7 @@ def test_end_to_end_then_skip_finished(tmp_path, monkeypatch, capsys):
 
 
 def test_unfinished_run_is_resumed(tmp_path):
+    pytest.importorskip("ray")
     out = tmp_path / "cmp"
     run_dir = out / "none-s1"
     code = cli_main(
@@ -228,18 +229,20 @@ def test_unfinished_run_is_resumed(tmp_path):
 
 
 def test_a_failing_run_reports_its_stderr_and_the_others_go_on(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("ray")
     out = tmp_path / "cmp"
     ran = tmp_path / "ran"
 
-    def fake_command(r):
-        if r["name"] == "rnd-s1":
-            return [sys.executable, "-c", "import sys; print('boom: bad things', file=sys.stderr); sys.exit(3)"]
-        return [sys.executable, "-c", f"open({str(ran)!r}, 'a').write({r['name']!r})"]
+    def fake_args(trial, resume):  # the children's arguments after `python`, built by the driver
+        if trial.name == "rnd-s1":
+            return ["-c", "import sys; print('boom: bad things', file=sys.stderr); sys.exit(3)"]
+        return ["-c", f"open({str(ran)!r}, 'a').write({trial.name!r})"]
 
-    monkeypatch.setattr(compare, "_child_command", fake_command)
-    code = run_compare([*TINY, "--bonus", "rnd", "none", "--seeds", "1", "--total-steps", "64", "--out", str(out)])
+    monkeypatch.setattr(sweep, "child_args", fake_args)
+    argv = [*TINY, "--bonus", "rnd", "none", "--seeds", "1", "--total-steps", "64", "--max-retries", "1"]
+    code = run_compare([*argv, "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 1
     assert "rnd-s1| boom: bad things" in err
-    assert "run rnd-s1 failed with exit status 3" in err and "1 of 2 runs failed: rnd-s1" in err
-    assert ran.read_text() == "none-s1"
+    assert "trial rnd-s1 failed with exit status 3 after 2 attempt(s)" in err and "1 of 2 runs failed: rnd-s1" in err
+    assert ran.read_text() == "none-s1"  # ran once: the failing run's retries do not repeat the others
