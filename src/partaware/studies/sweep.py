@@ -447,7 +447,9 @@ def trial_task(name: str, run_dir: str, start: list[str], resume: list[str], log
         )
         write_text_atomic(pid, f"{proc.pid} {socket.gethostname()}\n")
         try:
-            rc = proc.wait()
+            # polled, not a blocking wait: ray.cancel raises KeyboardInterrupt only between bytecodes
+            while (rc := proc.poll()) is None:
+                time.sleep(0.2)
         except KeyboardInterrupt:  # ray.cancel: let the child write its checkpoint
             proc.send_signal(signal.SIGTERM)
             rc = proc.wait()
@@ -661,7 +663,8 @@ def _drive(ray, todo, total, log_dir, resources, max_retries, max_concurrent, st
             file=sys.stderr,
             flush=True,
         )
-        for ref in running:
+        for ref, (t, _) in running.items():
+            _signal_child(pid_file(log_dir, t.name))  # a child on this host: at once
             ray.cancel(ref)  # a running task gets KeyboardInterrupt and passes SIGTERM to its child
         try:
             ray.wait(list(running), num_returns=len(running), timeout=120)
@@ -671,6 +674,15 @@ def _drive(ray, todo, total, log_dir, resources, max_retries, max_concurrent, st
     finally:
         _restore_sigterm(previous)
     return failed
+
+
+def _signal_child(path: Path) -> None:
+    try:
+        pid_text, host = path.read_text().split()[:2]
+        if host == socket.gethostname():
+            os.kill(int(pid_text), signal.SIGTERM)
+    except (OSError, ValueError):
+        pass
 
 
 def _sigterm_as_interrupt() -> Any:
