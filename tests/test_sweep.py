@@ -93,9 +93,19 @@ def test_axes_file_and_flags_combine(tmp_path):
         args = build_parser().parse_args(sweep.child_args(t, resume=False)[2:])
         given = {k: v for k, v in vars(args).items() if k in TrainConfig.__dataclass_fields__}
         assert resolve(TrainConfig(**{**given, "progress": False})) == t.cfg
+    (tmp_path / "broken.toml").write_text("games = [\n")
+    with pytest.raises(ConfigError, match="not a readable sweep file"):
+        sweep.load_sweep_file(tmp_path / "broken.toml")
     (tmp_path / "bad.toml").write_text("games = 'Seaquest'\n")
     with pytest.raises(ConfigError, match="games must be a list"):
         sweep.load_sweep_file(tmp_path / "bad.toml")
+    y = tmp_path / "s.yaml"
+    y.write_text("preset: smoke\nbonuses: [rnd]\nseeds: [1, 2]\nset:\n  idm_lr: [0.0001, 0.001]\n  num_steps: 32\n")
+    pytest.importorskip("yaml")  # PyYAML comes with Ray's extra
+    from_yaml = sweep.build_trials(_spec(file_data=sweep.load_sweep_file(y)), tmp_path / "out")
+    assert {(t.cfg.idm_lr, t.cfg.seed, t.cfg.num_steps, t.cfg.bonus) for t in from_yaml} == {
+        (lr, seed, 32, "rnd") for lr in (1e-4, 1e-3) for seed in (1, 2)
+    }
 
 
 # -- bad input: one line, exit 2, nothing created ----------------------------------------------------
@@ -164,10 +174,11 @@ def test_smoke_sweep_killed_trial_resumes_then_second_run_does_nothing(tmp_path)
     pytest.importorskip("ray")
     out = tmp_path / "sw"
     iters = 40
-    cmd = [sys.executable, "-m", "partaware.cli", "sweep", "--preset", "smoke", "--out", str(out)]
+    # a relative --out: the children run in the Ray worker's directory, so the trials' paths must be absolute
+    cmd = [sys.executable, "-m", "partaware.cli", "sweep", "--preset", "smoke", "--out", "sw"]
     cmd += ["--total-steps", str(64 * iters), "--set", "checkpoint_every=1"]
     env = {**os.environ, "PYTHONPATH": SRC}
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
     victim = out / "SpriteMaze-rnd-s1"
     pid_path = sweep.pid_file(out / "logs", victim.name)
     deadline = time.time() + 90
@@ -206,7 +217,7 @@ def test_smoke_sweep_killed_trial_resumes_then_second_run_does_nothing(tmp_path)
 
     before = {p: p.stat().st_mtime_ns for p in out.glob("*/metrics.jsonl")}
     start = time.perf_counter()
-    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=60)
+    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=60, cwd=tmp_path)
     assert again.returncode == 0, again.stderr
     assert "nothing to run: all 2 trials" in again.stdout and "running" not in again.stdout
     assert time.perf_counter() - start < 15

@@ -175,7 +175,8 @@ def _plan(args: argparse.Namespace) -> dict[str, Any]:
     for bonus in bonuses:
         for seed in seeds:
             name = f"{bonus}-s{seed}"
-            cfg = dataclasses.replace(base, bonus=bonus, seed=seed, run_dir=str(out / name))
+            # absolute: the children run in the Ray worker's directory, not ours
+            cfg = dataclasses.replace(base, bonus=bonus, seed=seed, run_dir=str(out.absolute() / name))
             validate(cfg)
             trials.append(sweep.Trial(name, cfg, {}, state=sweep.run_state(out / name, cfg, "this comparison")))
     return {

@@ -161,25 +161,23 @@ def load_sweep_file(path: Path) -> dict[str, Any]:
         text = path.read_bytes()
     except OSError as exc:
         raise ConfigError(f"--file {path}: {exc.strerror or exc}") from None
-    try:
-        if path.suffix.lower() == ".toml":
-            import tomllib
+    suffix = path.suffix.lower()
+    if suffix == ".toml":
+        import tomllib
 
-            data = tomllib.loads(text.decode())
-        elif path.suffix.lower() in (".yaml", ".yml"):
-            try:
-                import yaml
-            except ImportError:
-                raise ConfigError(f"--file {path}: YAML needs PyYAML; {INSTALL_HINT}, or write TOML") from None
-            data = yaml.safe_load(text.decode())
-        else:
-            raise ConfigError(f"--file {path}: write a .toml (or .yaml) sweep file")
-    except (ValueError, UnicodeDecodeError) as exc:  # tomllib.TOMLDecodeError, yaml errors are ValueErrors?
+        parse, errors = tomllib.loads, (tomllib.TOMLDecodeError, UnicodeDecodeError)
+    elif suffix in (".yaml", ".yml"):
+        try:
+            import yaml
+        except ImportError:
+            raise ConfigError(f"--file {path}: YAML needs PyYAML; {INSTALL_HINT}, or write TOML") from None
+        parse, errors = yaml.safe_load, (yaml.YAMLError, UnicodeDecodeError)
+    else:
+        raise ConfigError(f"--file {path}: write a .toml (or .yaml) sweep file")
+    try:
+        data = parse(text.decode())
+    except errors as exc:
         raise ConfigError(f"--file {path}: not a readable sweep file: {str(exc).splitlines()[0]}") from None
-    except Exception as exc:  # yaml.YAMLError is not a ValueError
-        if type(exc).__module__.startswith("yaml"):
-            raise ConfigError(f"--file {path}: not a readable sweep file: {str(exc).splitlines()[0]}") from None
-        raise
     if not isinstance(data, dict):
         raise ConfigError(f"--file {path}: a sweep file is a table of settings")
     allowed = {"preset", "games", "bonuses", "seeds", "set", "variants"}
@@ -287,6 +285,7 @@ def build_trials(spec: dict[str, Any], out: Path, defaults: dict[str, Any] | Non
     thread counts) that a grid value overrides."""
     trials: list[Trial] = []
     seen: dict[str, str] = {}
+    out = Path(out).absolute()  # the children run in the Ray worker's directory, not ours
     axes = spec["axes"]
     combos = [dict(zip(axes, values)) for values in itertools.product(*axes.values())] if axes else [{}]
     for game in spec["games"]:
@@ -502,7 +501,7 @@ def connect(ray: Any, address: str | None) -> bool:
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     quiet = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.ERROR}
     try:
-        if address is None:
+        if address in (None, "local"):
             # The local workers import this very copy of partaware (they inherit the driver's environment).
             os.environ["PYTHONPATH"] = _child_env(_src_dir())["PYTHONPATH"]
             # nothing big travels through Ray's object store here: keep it at Ray's minimum-ish
