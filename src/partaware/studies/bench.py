@@ -118,7 +118,8 @@ def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str,
         start = time.perf_counter()
         trainer.init_observation_stats()
         _sync(dev)
-        out["obs_init_sps"] = init_iters * cfg.batch_size / (time.perf_counter() - start) if init_iters else None
+        ran_init = init_iters and trainer.bonus.needs_input_stats  # ICM and none skip the phase
+        out["obs_init_sps"] = init_iters * cfg.batch_size / (time.perf_counter() - start) if ran_init else None
         init_peak = _peak_rss_mib()
 
         # Rollout: environment + policy + bonus scoring.
