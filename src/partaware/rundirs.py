@@ -10,10 +10,10 @@ notes, other runs) is refused, and nothing is touched.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from pathlib import Path
 
+from . import checks
 from .errors import ConfigError
 
 #: Everything a training run (and the commands that read it) writes into its directory.
@@ -97,8 +97,7 @@ def remove_run_dir(run_dir: Path) -> None:
 def check_new_run_dir(run_dir: Path, overwrite: bool) -> None:
     """A run directory that ``train`` may start in: missing, empty, or (with ``overwrite``) replaceable."""
     run_dir = Path(run_dir)
-    if run_dir.exists() and not run_dir.is_dir():
-        raise ConfigError(f"run directory {run_dir} exists and is not a directory")
+    checks.check_output_dir("run_dir", run_dir)  # not a file, under no file, writable
     if run_dir.is_dir() and any(run_dir.iterdir()):
         if not overwrite:
             raise ConfigError(
@@ -106,10 +105,3 @@ def check_new_run_dir(run_dir: Path, overwrite: bool) -> None:
                 "or --overwrite to replace it"
             )
         check_replaceable(run_dir)
-    parent = run_dir
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        raise ConfigError(f"run directory {run_dir} cannot be created: {parent} is a file")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise ConfigError(f"run directory {run_dir} cannot be created: {parent} is not writable")
