@@ -11,48 +11,7 @@ from partaware.cli import main
 pytestmark = pytest.mark.ale
 
 
-@pytest.mark.parametrize("bonus", ["rnd", "none", "icm"])
-def test_train_then_resume_on_seaquest(tmp_path, bonus):
-    run = tmp_path / "run"
-    args = [
-        "train",
-        "--game",
-        "Seaquest",
-        "--bonus",
-        bonus,
-        "--num-envs",
-        "4",
-        "--num-steps",
-        "16",
-        "--num-minibatches",
-        "2",
-        "--update-epochs",
-        "1",
-        "--obs-norm-init-iters",
-        "1",
-        "--checkpoint-every",
-        "1",
-        "--no-progress",
-        "--seed",
-        "0",
-        "--run-dir",
-        str(run),
-    ]
-    assert main([*args, "--total-steps", "128"]) == 0
-    rows = [json.loads(l) for l in open(run / "metrics.jsonl")]
-    assert [r["global_step"] for r in rows] == [64, 128]
-    assert all(r["sps"] > 0 for r in rows)
-    env = json.loads((run / "env.json").read_text())
-    assert env["repeat_action_probability"] == 0.25 and env["game"] == "seaquest"
-    state = load_file(checkpoint_paths(run)[-1])
-    assert state["global_step"] == 128 and state["identity"]["num_actions"] == 18
-
-    assert main(["train", "--resume", str(run), "--total-steps", "256", "--no-progress"]) == 0
-    rows = [json.loads(l) for l in open(run / "metrics.jsonl")]
-    assert [r["global_step"] for r in rows] == [64, 128, 192, 256]
-    assert load_file(checkpoint_paths(run)[-1])["iteration"] == 4
-
-
+#: four envs, two 64-step updates of Seaquest
 TINY = [
     "--game",
     "Seaquest",
@@ -72,6 +31,27 @@ TINY = [
     "--total-steps",
     "128",
 ]
+
+
+@pytest.mark.parametrize("bonus", ["rnd", "none", "icm"])
+def test_train_then_resume_on_seaquest(tmp_path, bonus):
+    run = tmp_path / "run"
+    args = ["train", *TINY, "--bonus", bonus, "--checkpoint-every", "1", "--run-dir", str(run)]
+    assert main(args) == 0  # TINY's budget: 128 steps
+    rows = [json.loads(l) for l in open(run / "metrics.jsonl")]
+    assert [r["global_step"] for r in rows] == [64, 128]
+    assert all(r["sps"] > 0 for r in rows)
+    env = json.loads((run / "env.json").read_text())
+    assert env["repeat_action_probability"] == 0.25 and env["game"] == "seaquest"
+    state = load_file(checkpoint_paths(run)[-1])
+    assert state["global_step"] == 128 and state["identity"]["num_actions"] == 18
+
+    assert main(["train", "--resume", str(run), "--total-steps", "256", "--no-progress"]) == 0
+    rows = [json.loads(l) for l in open(run / "metrics.jsonl")]
+    assert [r["global_step"] for r in rows] == [64, 128, 192, 256]
+    assert load_file(checkpoint_paths(run)[-1])["iteration"] == 4
+
+
 DIAGNOSTICS = (
     "loss/idm_loss",
     "loss/rnd_loss",
