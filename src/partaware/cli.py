@@ -113,6 +113,22 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
         parser.add_argument(_flag(f.name), help=help_text, **kw)
 
 
+def _add_ray_flags(p: argparse.ArgumentParser, unit: str) -> None:
+    """The options of every command that runs its work on the sweep engine (sweep, compare)."""
+    p.add_argument(
+        "--address",
+        default=None,
+        help="join this Ray cluster (HOST:PORT as `ray start --head` prints it, or auto; default: "
+        "$RAY_ADDRESS, else an embedded local Ray on this machine)",
+    )
+    p.add_argument(
+        "--max-retries",
+        type=_int("max_retries", 0, 100),
+        default=2,
+        help=f"retries of a failed {unit}, each resuming from its last checkpoint (default: 2)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="partaware",
@@ -271,17 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"parallel environments per run (default: {compare_defaults.DEFAULT_NUM_ENVS})",
     )
     p.add_argument("--jobs", type=_int("jobs", 1, 256), default=1, help="runs trained at the same time (default: 1)")
-    p.add_argument(
-        "--address",
-        default=None,
-        help="join this Ray cluster (HOST:PORT or auto; default: $RAY_ADDRESS, else a local Ray on this machine)",
-    )
-    p.add_argument(
-        "--max-retries",
-        type=_int("max_retries", 0, 100),
-        default=2,
-        help="retries of a failed run, each resuming from its last checkpoint (default: 2)",
-    )
+    _add_ray_flags(p, "run")
     p.add_argument(
         "--out", default=None, type=_out_dir("out"), help="comparison directory (default: runs/compare-<game>)"
     )
@@ -442,12 +448,7 @@ def _add_sweep_parser(sub: Any) -> None:
     )
     p.add_argument("--total-steps", type=_int("total_steps", 1, 10**13), default=None, help="budget of every trial")
     p.add_argument("--out", default=None, type=_out_dir("out"), help="sweep folder (default: runs/sweep-<preset>)")
-    p.add_argument(
-        "--address",
-        default=None,
-        help="join this Ray cluster (HOST:PORT as `ray start --head` prints it, or auto; default: "
-        "$RAY_ADDRESS, else an embedded local Ray)",
-    )
+    _add_ray_flags(p, "trial")
     p.add_argument(
         "--cpus-per-trial",
         type=_float("cpus_per_trial", 0.0, low_open=True),
@@ -459,12 +460,6 @@ def _add_sweep_parser(sub: Any) -> None:
         type=_float("gpus_per_trial", 0.0),
         default=0.0,
         help="GPUs per trial; a fraction (0.25) lets several small trials share one card",
-    )
-    p.add_argument(
-        "--max-retries",
-        type=_int("max_retries", 0, 100),
-        default=2,
-        help="retries of a failed trial, each resuming from its last checkpoint",
     )
     p.add_argument(
         "--max-concurrent", type=_int("max_concurrent", 1, 100_000), default=None, help="trials running at once"
