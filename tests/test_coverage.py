@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from partaware.envs.maze import SpriteMazeVecEnv
-from partaware.metrics import Coverage
+from partaware.metrics import Coverage, VisitCounts
 from partaware.train import Trainer
 
 
@@ -69,3 +69,38 @@ def test_reset_after_obs_init_starts_the_learner_at_the_start(tiny_cfg):
     tr = Trainer(cfg, env=SpriteMazeVecEnv(cfg.num_envs))
     tr.init_observation_stats()
     assert (tr.env.positions() != 0).any()
+
+
+def test_visit_counts_count_each_reached_state_once_and_new_episode_starts():
+    visits = VisitCounts(bin_size=2.0, extent=8.0)
+    visits.update({}, np.zeros(2, bool))  # no positions: nothing
+    assert visits.total == 0
+    # env 0 moved within one bin; env 1 ended at (7, 7) and reset to (0, 0)
+    info = {
+        "position": np.array([[1.0, 1.5], [0.0, 0.0]]),
+        "final_position": np.array([[1.0, 1.5], [7.0, 7.9]]),
+    }
+    visits.update(info, np.array([False, True]))
+    assert visits.total == 3
+    grid = visits.grid()
+    assert grid.shape == (4, 4)
+    assert grid[0, 0] == 2 and grid[3, 3] == 1 and grid.sum() == 3
+    # rooms keep their own grids
+    visits.update({"position": np.array([[5.0, 1.0]]), "room": np.array([3])}, np.array([False]))
+    assert visits.rooms() == [0, 3] and visits.grid(3)[2, 0] == 1 and visits.grid(0).sum() == 3
+    again = VisitCounts.from_state(json.loads(json.dumps(visits.state_dict())))
+    assert again.counts == visits.counts and again.extent == 8.0
+
+
+def test_trainer_counts_every_learner_step_in_visits_json_and_resume_keeps_them(tiny_cfg):
+    cfg = tiny_cfg(game="SpriteMaze", total_steps=4 * 16 * 2)
+    tr = Trainer(cfg, env=SpriteMazeVecEnv(cfg.num_envs))
+    tr.train()
+    saved = json.load(open(f"{cfg.run_dir}/visits.json"))
+    visits = VisitCounts.from_state(saved)
+    episodes = sum(1 for _ in open(f"{cfg.run_dir}/episodes.jsonl"))
+    # one count per env and step, plus the first state of every episode that began in the run
+    assert visits.total == tr.global_step + episodes
+    assert saved["global_step"] == tr.global_step and visits.extent == tr.env.maze_size
+    resumed = Trainer(cfg, env=SpriteMazeVecEnv(cfg.num_envs), resume=True)
+    assert resumed.visits.counts == tr.visits.counts

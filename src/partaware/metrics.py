@@ -223,3 +223,91 @@ class Coverage:
         self._rooms_known = True
         self.cells = {tuple(c) for c in state["cells"]}
         self.rooms = set(state["rooms"])
+
+
+#: the file a run keeps its visit counts in (rewritten at every checkpoint)
+VISITS_FILE = "visits.json"
+
+
+class VisitCounts:
+    """How often the agent was in each place: counts per (room, row, col) bin (issue 12).
+
+    :class:`Coverage` answers "how many distinct cells so far"; a heatmap of where the agent goes (the
+    paper's Fig. 14 activity areas) needs how often, at a finer grid. Positions come from the env's step
+    info exactly as for Coverage (``"position"`` (N, 2) as (y, x), ``"room"`` where the game has rooms)
+    and are binned into squares of ``bin_size`` position units (observation pixels for ALE games read
+    from RAM, cells for SpriteMaze).
+
+    Each step counts the state it reached once per env: ``final_position`` where an episode ended there
+    (the last state before the autoreset), else ``position``; an env that reset also counts the new
+    episode's first state. ``extent`` is the size of the position space along each axis (84 for the
+    84x84 observation, the maze's side for SpriteMaze), so a reader can lay the bins over a frame.
+    """
+
+    def __init__(self, bin_size: float = 2.0, extent: float = 84.0):
+        if not bin_size > 0:
+            raise ValueError(f"bin_size must be > 0, got {bin_size}")
+        self.bin_size = float(bin_size)
+        self.extent = float(extent)
+        self.counts: dict[tuple[int, int, int], int] = {}
+
+    def _add(self, position: np.ndarray, room: np.ndarray | None) -> None:
+        if position.shape[0] == 0:
+            return
+        binned = np.floor(np.asarray(position, dtype=np.float64).reshape(-1, 2) / self.bin_size).astype(np.int64)
+        rooms = np.zeros((binned.shape[0], 1), np.int64) if room is None else np.asarray(room, np.int64).reshape(-1, 1)
+        keys, counts = np.unique(np.concatenate([rooms, binned], axis=1), axis=0, return_counts=True)
+        for key, count in zip(map(tuple, keys.tolist()), counts.tolist()):
+            self.counts[key] = self.counts.get(key, 0) + count
+
+    def update(self, info: dict[str, Any], done: np.ndarray) -> None:
+        """Count one vector step: ``info`` as the env returned it, ``done`` (N,) bool."""
+        if "position" not in info:
+            return
+        done = np.asarray(done, dtype=bool)
+        reached = info.get("final_position", info["position"])
+        reached_room = info.get("final_room", info.get("room"))
+        self._add(np.asarray(reached), None if reached_room is None else np.asarray(reached_room))
+        if done.any():  # the first state of each new episode
+            room = info.get("room")
+            self._add(np.asarray(info["position"])[done], None if room is None else np.asarray(room)[done])
+
+    @property
+    def total(self) -> int:
+        return int(sum(self.counts.values()))
+
+    def grid(self, room: int = 0) -> np.ndarray:
+        """The counts of one room as an (H, W) int64 array over the whole extent."""
+        side = int(np.ceil(self.extent / self.bin_size))
+        out = np.zeros((side, side), dtype=np.int64)
+        for (r, row, col), count in self.counts.items():
+            if r == room and 0 <= row < side and 0 <= col < side:
+                out[row, col] += count
+        return out
+
+    def rooms(self) -> list[int]:
+        return sorted({key[0] for key in self.counts})
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "bin_size": self.bin_size,
+            "extent": self.extent,
+            "counts": [[*key, count] for key, count in sorted(self.counts.items())],
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.bin_size, self.extent = float(state["bin_size"]), float(state["extent"])
+        self.counts = {(int(r), int(y), int(x)): int(c) for r, y, x, c in state["counts"]}
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> VisitCounts:
+        visits = cls(state["bin_size"], state["extent"])
+        visits.load_state_dict(state)
+        return visits
+
+    @classmethod
+    def for_env(cls, env: Any) -> VisitCounts:
+        """Bins that fit ``env``'s positions: one per maze cell for SpriteMaze (``maze_size``), 2x2
+        observation pixels (a 42x42 grid) for the 84x84 screen of an ALE game."""
+        maze = getattr(env, "maze_size", None)
+        return cls(1.0, float(maze)) if maze else cls(2.0, 84.0)

@@ -38,7 +38,7 @@ from .config import RESUME_OVERRIDES, TrainConfig, save_json
 from .envs import VecEnv, make_env
 from .errors import CheckpointError, NonFiniteError
 from .fileio import write_text_atomic
-from .metrics import Coverage, EpisodeTracker, RunLogger
+from .metrics import VISITS_FILE, Coverage, EpisodeTracker, RunLogger, VisitCounts
 
 #: 2: reference RND's policy network (issue 11); checkpoints of format 1 do not fit it
 CHECKPOINT_FORMAT = 2
@@ -182,6 +182,7 @@ class Trainer:
         self.int_scaler = IntrinsicRewardScaler(cfg.int_gamma, cfg.num_envs, self.device)
         self.episodes = EpisodeTracker(cfg.num_envs)
         self.coverage = Coverage(getattr(self.env, "position_cell_px", 1.0), getattr(self.env, "has_rooms", None))
+        self.visits = VisitCounts.for_env(self.env)
         self.rollout = Rollout.allocate(cfg.num_steps, cfg.num_envs, self.with_rgb, self.device)
         self.iteration = 0
         self.global_step = 0
@@ -324,6 +325,7 @@ class Trainer:
             next_obs, reward, terminated, truncated, info = self.env.step(action.cpu().numpy())
             done = np.logical_or(terminated, truncated)
             self.coverage.update(info)
+            self.visits.update(info, done)
             ro.actions[t], ro.logprobs[t] = action, logprob
             ro.ext_values[t], ro.int_values[t] = v_ext, v_int
             ro.ext_rewards[t] = self._to_device(np.clip(reward, -1.0, 1.0))  # the learner clips
@@ -510,6 +512,7 @@ class Trainer:
             "bonus": self.bonus.state_dict(),
             "int_scaler": self.int_scaler.state_dict(),
             "coverage": self.coverage.state_dict(),
+            "visits": self.visits.state_dict(),
             "episodes": self.episodes.state_dict(include_running=env_state is not None),
             "rng": rng_state(),
             "logger": self.logger.state(),
@@ -525,6 +528,8 @@ class Trainer:
         self.bonus.load_state_dict(state["bonus"])
         self.int_scaler.load_state_dict(state["int_scaler"])
         self.coverage.load_state_dict(state["coverage"])
+        if "visits" in state:  # checkpoints written before visit counts existed have none
+            self.visits.load_state_dict(state["visits"])
         self.episodes.load_state_dict(state["episodes"])
         if state["env_state"] is not None and hasattr(self.env, "set_state"):
             self.env.set_state(unpack_numpy(state["env_state"]))
@@ -535,4 +540,9 @@ class Trainer:
         set_rng_state(state["rng"])
 
     def save(self, debug: bool = False) -> Path:
-        return save_checkpoint(self.run_dir, self.iteration, self.state_dict(), self.cfg.keep_checkpoints, debug=debug)
+        path = save_checkpoint(self.run_dir, self.iteration, self.state_dict(), self.cfg.keep_checkpoints, debug=debug)
+        if not debug and self.visits.counts:
+            # Beside the checkpoint, readable without torch (partaware heatmap); the same counts as in it.
+            visits = {"global_step": self.global_step, "game": self.cfg.game, **self.visits.state_dict()}
+            write_text_atomic(self.run_dir / VISITS_FILE, json.dumps(visits) + "\n")
+        return path
