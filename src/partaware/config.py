@@ -43,6 +43,7 @@ RESUME_OVERRIDES = (
     "env_threads",
     "checkpoint_every",
     "keep_checkpoints",
+    "precision",  # checkpoints hold float32 weights in every precision
 )
 
 BONUS_CHOICES = ("none", "rnd", "part-rnd", "soft-rnd", "feature-rnd", "icm", "fixed-feature-rnd")
@@ -158,6 +159,13 @@ class TrainConfig:
     device: str = _f("auto", "torch device: auto, cpu, cuda, cuda:1, ...")
     torch_threads: int = _f(0, "torch intra-op threads (0 = torch default)")
     channels_last: bool = _f(True, "channels_last memory format for convolutions")
+    precision: str = _f(
+        "fp32",
+        "compute precision of the nets: bf16 autocast (weights, optimiser state, statistics and the bonus "
+        "error stay float32), fp32, or auto (bf16 where the CPU or GPU does it natively); config.json "
+        "records the resolved choice",
+        choices=("fp32", "bf16", "auto"),
+    )
     checkpoint_every: int = _f(10, "write a checkpoint every this many updates (and at the end)")
     keep_checkpoints: int = _f(3, "how many recent checkpoints to keep")
     progress: bool = _f(True, "show a progress bar")

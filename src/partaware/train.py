@@ -14,6 +14,7 @@ numbers for less time; ``Bonus.score`` does that, and stores z_{t+1} as the bonu
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import platform
 import random
@@ -31,6 +32,7 @@ from .agent.advantages import gae
 from .agent.networks import PolicyNet, use_channels_last
 from .agent.normalize import IntrinsicRewardScaler
 from .agent.ppo import act, ppo_step
+from .agent.precision import resolve_precision, use_precision
 from .agent.storage import Batch, Rollout, minibatches
 from .bonus.registry import make_bonus, needs_rgb
 from .checkpoint import checkpoint_paths, load_latest, pack_numpy, save_checkpoint, unpack_numpy
@@ -163,9 +165,11 @@ class Trainer:
     gathers every piece of it for checkpoints."""
 
     def __init__(self, cfg: TrainConfig, env: VecEnv | None = None, resume: bool = False):
+        self.device = resolve_device(cfg.device)
+        # auto becomes what it picked here, so config.json (and a resumed run) say which precision ran
+        cfg = dataclasses.replace(cfg, precision=resolve_precision(cfg.precision, self.device))
         self.cfg = cfg
         self.run_dir = Path(cfg.run_dir)
-        self.device = resolve_device(cfg.device)
         if cfg.torch_threads:
             torch.set_num_threads(cfg.torch_threads)
         seed_everything(cfg.seed)
@@ -177,6 +181,7 @@ class Trainer:
         self.num_actions = self.env.num_actions
 
         self.policy = use_channels_last(PolicyNet(self.num_actions).to(self.device), cfg.channels_last)
+        use_precision(self.policy, cfg.precision)
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
         self.bonus = make_bonus(cfg, self.num_actions, self.device)
         self.int_scaler = IntrinsicRewardScaler(cfg.int_gamma, cfg.num_envs, self.device)

@@ -8,6 +8,8 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
+from .precision import compute_region
+
 
 def layer_init(layer: nn.Module, gain: float = math.sqrt(2), bias: float = 0.0) -> nn.Module:
     """Orthogonal weights and constant bias, the PPO/RND convention."""
@@ -92,10 +94,15 @@ class PolicyNet(nn.Module):
         self.critic_ext = layer_init(nn.Linear(448, 1), gain=0.01)
         self.critic_int = layer_init(nn.Linear(448, 1), gain=0.01)
         self.channels_last = False
+        #: compute precision of the trunk and branches (agent.precision); the three heads stay float32
+        self.precision = "fp32"
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """obs (B,4,84,84) uint8 -> (logits (B,A), v_ext (B,), v_int (B,))."""
-        hidden = self.trunk(as_conv_input(obs, self.channels_last, 1.0 / 255.0))
-        actor = hidden + self.actor_branch(hidden)  # residual, reference RND line 117
-        critic = hidden + self.critic_branch(hidden)  # residual, line 116
+        """obs (B,4,84,84) uint8 -> (logits (B,A), v_ext (B,), v_int (B,)), float32."""
+        with compute_region(self, obs):
+            hidden = self.trunk(as_conv_input(obs, self.channels_last, 1.0 / 255.0))
+            actor = hidden + self.actor_branch(hidden)  # residual, reference RND line 117
+            critic = hidden + self.critic_branch(hidden)  # residual, line 116
+        # The heads in float32: bf16 values would round every advantage's baseline to 8 bits of mantissa.
+        actor, critic = actor.float(), critic.float()
         return self.actor(actor), self.critic_ext(critic).squeeze(-1), self.critic_int(critic).squeeze(-1)

@@ -23,6 +23,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..agent.networks import as_conv_input
+from ..agent.precision import compute_region
 
 IDM_INPUTS = ("rgb160", "gray84")
 
@@ -93,6 +94,8 @@ class AttentionIDM(nn.Module):
         self.map_size: tuple[int, int] = (7, 7)
         self.num_cells: int = 49
         self.channels_last = False  # set by networks.use_channels_last: NHWC convs are faster on CPU
+        #: compute precision of h_e and h_cls (agent.precision); h_a, hence m, alpha and z, stays float32
+        self.precision = "fp32"
 
         # Eq. 8: f_t = h_e(s_t), a (C, 7, 7) convolutional feature map.
         self.encoder = _encoder(input_kind, channels)
@@ -129,11 +132,15 @@ class AttentionIDM(nn.Module):
     def encode(self, x: torch.Tensor) -> torch.Tensor:
         """Eq. 8. x: uint8 (or float in [0, 255]) (B, *input_shape) -> f: float (B, C, 7, 7)."""
         self._check_obs(x)
-        return self.encoder(as_conv_input(x, self.channels_last, 1.0 / 255.0))
+        with compute_region(self, x):
+            f = self.encoder(as_conv_input(x, self.channels_last, 1.0 / 255.0))
+        return f.float()
 
     def attention_logits(self, f: torch.Tensor) -> torch.Tensor:
-        """Eq. 10. f: (B, C, 7, 7) -> m: (B, 7, 7) (the unnormalised attention map)."""
-        return self.attention(f).squeeze(1)
+        """Eq. 10. f: (B, C, 7, 7) -> m: (B, 7, 7) (the unnormalised attention map), float32 in every
+        precision: the top-n of Eq. 13 is taken over m, and bf16's 8-bit mantissa would make ties common."""
+        with torch.autocast(f.device.type, enabled=False):
+            return self.attention(f.float()).squeeze(1)
 
     def forward(self, obs_t: torch.Tensor, obs_next: torch.Tensor) -> dict[str, torch.Tensor]:
         """Run the full IDM on a batch of transitions.
@@ -148,7 +155,9 @@ class AttentionIDM(nn.Module):
         f_t = self.encode(obs_t)
         f_next = self.encode(obs_next)
         # Eq. 9: per-cell action scores from the next features and the feature difference.
-        e = self.classifier(torch.cat([f_next, f_next - f_t], dim=1))
+        with compute_region(self, f_next):
+            e = self.classifier(torch.cat([f_next, f_next - f_t], dim=1))
+        e = e.float()
         # Eq. 10-11: attention map of s_{t+1} and its softmax over all h*w cells.
         m = self.attention_logits(f_next)
         alpha = soft_code(m)

@@ -27,6 +27,7 @@ from torch import nn
 
 from ..agent.networks import as_conv_input, pass_size, use_channels_last
 from ..agent.optim import guarded_step
+from ..agent.precision import compute_region
 from ..agent.storage import Rollout
 from ..config import TrainConfig
 from .base import Bonus, register
@@ -55,10 +56,15 @@ class ICMNet(nn.Module):
             nn.Linear(self.feature_size + num_actions, hidden), nn.ReLU(), nn.Linear(hidden, self.feature_size)
         )
         self.channels_last = False
+        #: compute precision of the encoder, inverse and forward models (agent.precision); the errors are
+        #: taken on their float32 outputs
+        self.precision = "fp32"
 
     def encode(self, frames: torch.Tensor) -> torch.Tensor:
-        """(B, 1, 84, 84) uint8 -> phi (B, 1152); pixels scaled to [0, 1]."""
-        return self.encoder(as_conv_input(frames, self.channels_last, 1.0 / 255.0))
+        """(B, 1, 84, 84) uint8 -> phi (B, 1152) float32; pixels scaled to [0, 1]."""
+        with compute_region(self, frames):
+            phi = self.encoder(as_conv_input(frames, self.channels_last, 1.0 / 255.0))
+        return phi.float()
 
     def terms(
         self, prev: torch.Tensor, nxt: torch.Tensor, actions: torch.Tensor
@@ -66,8 +72,10 @@ class ICMNet(nn.Module):
         """Per-sample forward error 0.5 * ||f(phi_t, a) - phi_{t+1}||^2 (B,), inverse cross-entropy (B,),
         and inverse accuracy (B,)."""
         phi_t, phi_next = self.encode(prev), self.encode(nxt)
-        logits = self.inverse(torch.cat([phi_t, phi_next], 1))
-        predicted = self.forward_model(torch.cat([phi_t, F.one_hot(actions, self.num_actions).float()], 1))
+        with compute_region(self, phi_t):
+            logits = self.inverse(torch.cat([phi_t, phi_next], 1))
+            predicted = self.forward_model(torch.cat([phi_t, F.one_hot(actions, self.num_actions).float()], 1))
+        logits, predicted = logits.float(), predicted.float()
         forward_err = 0.5 * (predicted - phi_next).square().sum(1)
         inverse_ce = F.cross_entropy(logits, actions, reduction="none")
         return forward_err, inverse_ce, (logits.argmax(1) == actions).float()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import torch
 
+from ..agent.precision import resolve_precision, use_precision
 from ..config import TrainConfig
 from ..errors import ConfigError
 from . import icm, part_rnd, rnd  # noqa: F401  (registers the built-in bonuses)
@@ -33,4 +34,10 @@ def needs_rgb(cfg: TrainConfig) -> bool:
 
 
 def make_bonus(cfg: TrainConfig, num_actions: int, device: torch.device) -> Bonus:
-    return bonus_class(cfg.bonus)(cfg, num_actions, device)
+    """The bonus ``cfg.bonus``, its nets set to ``cfg.precision`` (every net the bonus lists in
+    :meth:`Bonus.modules`, a user's registered bonus included)."""
+    bonus = bonus_class(cfg.bonus)(cfg, num_actions, device)
+    precision = resolve_precision(cfg.precision, device, warn=False)
+    for module in bonus.modules().values():
+        use_precision(module, precision)
+    return bonus

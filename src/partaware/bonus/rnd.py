@@ -15,6 +15,7 @@ from torch import nn
 from ..agent.networks import NATURE_FEATURES, as_conv_input, layer_init, nature_convs, pass_size, use_channels_last
 from ..agent.normalize import ObsNormalizer
 from ..agent.optim import guarded_step
+from ..agent.precision import compute_region
 from ..agent.storage import Rollout
 from ..config import TrainConfig
 from .base import Bonus, register
@@ -53,13 +54,17 @@ class RNDNet(nn.Module):
         else:
             self.head = layer_init(nn.Linear(width, out))
         self.channels_last = False
+        self.precision = "fp32"  # of the whole net (agent.precision); the output is float32 either way
 
     def forward(self, x: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
-        """x (B,C,84,84) float whitened; extra (B,E) or None -> (B, 512)."""
-        h = self.convs(as_conv_input(x, self.channels_last))
-        if extra is not None:
-            h = torch.cat([h, extra], 1)
-        return self.head(h)
+        """x (B,C,84,84) float whitened; extra (B,E) or None -> (B, 512) float32."""
+        with compute_region(self, x):
+            h = self.convs(as_conv_input(x, self.channels_last))
+            if extra is not None:
+                h = torch.cat([h, extra.to(h.dtype)], 1)
+            out = self.head(h)
+        # float32 out, so the bonus (predictor - target)^2 is a float32 difference (see README, Mixed precision)
+        return out.float()
 
 
 @register("rnd")

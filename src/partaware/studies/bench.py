@@ -110,7 +110,7 @@ def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str,
         )
         trainer = Trainer(cfg)
         dev = trainer.device
-        out: dict[str, Any] = {"bonus": cfg.bonus, "idm_input": cfg.idm_input}
+        out: dict[str, Any] = {"bonus": cfg.bonus, "idm_input": cfg.idm_input, "precision": trainer.cfg.precision}
         out["env_sps"] = _env_sps(trainer, max(8, cfg.num_steps // 2))
 
         # Random-agent initialisation of the observation statistics, as the trainer runs it.
@@ -191,31 +191,54 @@ def _child(queue, cfg_dict: dict[str, Any], iterations: int, init_iters: int) ->
 
 
 def run_bench(
-    base: TrainConfig, bonuses: list[str], idm_inputs: list[str], iterations: int, init_iters: int
+    base: TrainConfig,
+    bonuses: list[str],
+    idm_inputs: list[str],
+    iterations: int,
+    init_iters: int,
+    precisions: tuple[str, ...] = ("fp32",),
 ) -> dict[str, Any]:
-    ctx = mp.get_context("spawn")
-    results = []
-    for bonus in bonuses:
-        for idm_input in idm_inputs if bonus not in ("none", "rnd", "icm") else [idm_inputs[0]]:
-            cfg = resolve(dataclasses.replace(base, bonus=bonus, idm_input=idm_input))
-            queue = ctx.Queue()
-            proc = ctx.Process(target=_child, args=(queue, cfg.to_dict(), iterations, init_iters))
-            proc.start()
-            res = queue.get()
-            proc.join()
-            if bonus in ("none", "rnd", "icm"):
-                res["idm_input"] = None
-            results.append(res)
-            print(format_row(res), flush=True)
-    rnd = next((r for r in results if r.get("bonus") == "rnd" and "error" not in r), None)
-    if rnd is not None:
-        for r in results:
-            if "full_loop_sps" in r:
-                r["full_over_rnd"] = r["full_loop_sps"] / rnd["full_loop_sps"]
+    """Every bonus (and IDM input) in every precision, each in its own process. Ratios: ``full_over_rnd``
+    against rnd in the same precision, ``full_over_fp32`` against the same bonus in fp32."""
+    from ..agent.precision import native_bf16
     from ..train import resolve_device
 
+    ctx = mp.get_context("spawn")
+    results = []
+    for precision in precisions:
+        for bonus in bonuses:
+            for idm_input in idm_inputs if bonus not in ("none", "rnd", "icm") else [idm_inputs[0]]:
+                cfg = resolve(dataclasses.replace(base, bonus=bonus, idm_input=idm_input, precision=precision))
+                queue = ctx.Queue()
+                proc = ctx.Process(target=_child, args=(queue, cfg.to_dict(), iterations, init_iters))
+                proc.start()
+                res = queue.get()
+                proc.join()
+                res["requested_precision"] = precision
+                if bonus in ("none", "rnd", "icm"):
+                    res["idm_input"] = None
+                results.append(res)
+                print(format_row(res), flush=True)
+
+    def find(bonus: str, idm_input: str | None, precision: str) -> dict[str, Any] | None:
+        for r in results:
+            if (r.get("bonus"), r.get("idm_input"), r.get("precision")) == (bonus, idm_input, precision):
+                return r if "full_loop_sps" in r else None
+        return None
+
+    for r in results:
+        if "full_loop_sps" not in r:
+            continue
+        rnd = find("rnd", None, r["precision"])
+        if rnd is not None:
+            r["full_over_rnd"] = r["full_loop_sps"] / rnd["full_loop_sps"]
+        fp32 = find(r["bonus"], r["idm_input"], "fp32")
+        if fp32 is not None and r["precision"] != "fp32":
+            r["full_over_fp32"] = r["full_loop_sps"] / fp32["full_loop_sps"]
+    device = resolve_device(base.device)
+    native, why = native_bf16(device)
     return {
-        "machine": machine_info(resolve_device(base.device)),
+        "machine": {**machine_info(device), "native_bf16": native, "bf16_note": why},
         "config": {
             "game": base.game,
             "num_envs": base.num_envs,
@@ -226,6 +249,7 @@ def run_bench(
             "init_iters": init_iters,
             "torch_threads": base.torch_threads,
             "channels_last": base.channels_last,
+            "precisions": list(precisions),
         },
         "results": results,
     }
@@ -234,6 +258,7 @@ def run_bench(
 COLUMNS = [
     ("bonus", "bonus", "{}"),
     ("idm_input", "idm", "{}"),
+    ("precision", "prec", "{}"),
     ("env_sps", "env SPS", "{:.0f}"),
     ("obs_init_sps", "init SPS", "{:.0f}"),
     ("rollout_sps", "rollout SPS", "{:.0f}"),
@@ -245,6 +270,7 @@ COLUMNS = [
     ("full_loop_sps", "full SPS", "{:.0f}"),
     ("full_over_limit", "full/limit", "{:.2f}"),
     ("full_over_rnd", "full/rnd", "{:.2f}"),
+    ("full_over_fp32", "full/fp32", "{:.2f}"),
     ("peak_host_mib", "host MiB", "{:.0f}"),
     ("peak_gpu_mib", "GPU MiB", "{:.0f}"),
 ]
@@ -271,4 +297,6 @@ def format_table(report: dict[str, Any]) -> str:
         f"machine: {m['cpu']}, {m['cores']} cores, torch {m['torch']}, "
         f"device {m['device']}{', ' + m['gpu'] if 'gpu' in m else ''}; config {json.dumps(report['config'])}"
     )
+    if "bf16_note" in m:
+        lines.append(f"bf16: {'native' if m['native_bf16'] else 'not native'} ({m['bf16_note']})")
     return "\n".join(lines)
