@@ -117,6 +117,47 @@ def test_tiny_experiment_end_to_end(tmp_path):
     assert by_name["oracle"]["auc"] > 0.65 and by_name["oracle"]["auc"] > by_name["rnd"]["auc"]
 
 
+def test_novelty_runs_its_nets_in_the_precision_asked(tmp_path, monkeypatch):
+    from torch import nn
+
+    from partaware.studies import novelty
+
+    dtypes: set = set()
+    real = novelty.make_bonus
+
+    def spy(*args, **kwargs):  # every conv of each variant's nets records its output dtype (but the IDM's
+        bonus = real(*args, **kwargs)  # attention head, float32 in every precision)
+        for net in bonus.modules().values():
+            for name, mod in net.named_modules():
+                if isinstance(mod, nn.Conv2d) and not name.startswith("attention."):
+                    mod.register_forward_hook(lambda m, i, out: dtypes.add(out.dtype))
+        return bonus
+
+    monkeypatch.setattr(novelty, "make_bonus", spy)
+    settings = Settings(
+        transitions=600,
+        held_out=60,
+        idm_steps=2,
+        idm_batch=8,
+        predictor_steps=4,
+        predictor_batch=8,
+        evals=1,
+        seeds=(1,),
+    )
+    variants = tuple(v for v in VARIANTS if v.name == "part-rnd n=1")
+    result = run_novelty(
+        "maze",
+        "SpriteMaze",
+        settings,
+        tmp_path,
+        variants=variants,
+        progress=False,
+        log=lambda _: None,
+        precision="bf16",
+    )
+    assert result["precision"] == "bf16" and dtypes == {torch.bfloat16}
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..agent.precision import resolve_precision, use_precision
 from ..bonus.attention import AttentionIDM
 from ..bonus.registry import make_bonus
 from ..config import TrainConfig, resolve
@@ -273,11 +274,19 @@ def _score(bonus: Any, data: Transitions, codes: torch.Tensor | None) -> np.ndar
 
 
 def train_idm(
-    data: Transitions, num_actions: int, idm_input: str, steps: int, batch: int, lr: float, seed: int
+    data: Transitions,
+    num_actions: int,
+    idm_input: str,
+    steps: int,
+    batch: int,
+    lr: float,
+    seed: int,
+    precision: str = "fp32",
 ) -> tuple[AttentionIDM, list[dict[str, float]]]:
-    """The IDM of Eq. 8-12 on familiar transitions, Adam at the trainer's IDM learning rate."""
+    """The IDM of Eq. 8-12 on familiar transitions, Adam at the trainer's IDM learning rate, its nets in
+    ``precision`` (resolved: fp32 or bf16) as in training."""
     torch.manual_seed(seed)
-    idm = AttentionIDM(num_actions, idm_input)
+    idm = use_precision(AttentionIDM(num_actions, idm_input), precision)
     opt = torch.optim.Adam(idm.parameters(), lr=lr)
     gen = torch.Generator().manual_seed(seed)
     curve = []
@@ -363,11 +372,19 @@ def run_novelty(
     bonus_lr: float | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    precision: str = "fp32",
 ) -> dict[str, Any]:
-    """The whole experiment over ``settings.seeds``; writes novelty.json, novelty.md and novelty.png."""
+    """The whole experiment over ``settings.seeds``; writes novelty.json, novelty.md and novelty.png. The
+    IDM and every variant's nets run in ``precision`` (fp32, bf16 or auto, as ``train --precision``)."""
     out.mkdir(parents=True, exist_ok=True)
     cfg = resolve(
-        TrainConfig(game=game if source == "atari" else "SpriteMaze", idm_input=idm_input, progress=False, device="cpu")
+        TrainConfig(
+            game=game if source == "atari" else "SpriteMaze",
+            idm_input=idm_input,
+            progress=False,
+            device="cpu",
+            precision=resolve_precision(precision, "cpu"),
+        )
     )
     if bonus_lr is not None:
         cfg = dataclasses.replace(cfg, bonus_lr=bonus_lr)
@@ -389,7 +406,7 @@ def run_novelty(
             data, num_actions = collect_atari(game, seed, settings.transitions, idm_input)
         split = split_by_position(data, split_x, settings.held_out, seed)
         idm, idm_curve = train_idm(
-            split.train, num_actions, idm_input, settings.idm_steps, settings.idm_batch, cfg.idm_lr, seed
+            split.train, num_actions, idm_input, settings.idm_steps, settings.idm_batch, cfg.idm_lr, seed, cfg.precision
         )
         with torch.no_grad():
             held_loss, held_acc = idm.loss(split.familiar.idm_prev, split.familiar.idm_next, split.familiar.actions)
@@ -425,6 +442,7 @@ def run_novelty(
         "source": source,
         "game": game if source == "atari" else "SpriteMaze (10x10)",
         "idm_input": idm_input,
+        "precision": cfg.precision,
         "settings": dataclasses.asdict(settings),
         "bonus_lr": cfg.bonus_lr,
         "idm_lr": cfg.idm_lr,
