@@ -1,0 +1,320 @@
+"""``partaware heatmap``: where the agents go: the paper's Fig. 14 and Fig. 13a.
+
+- Fig. 14 (Seaquest "activity areas" of the RND agent and of the paper's agent): for each run, its visit
+  counts (``metrics.VisitCounts``: how often the agent was in each 2x2-pixel bin of the 84x84 observation,
+  per room; one bin per cell for SpriteMaze) drawn as a translucent, log-scaled heat map over a frame of
+  the game, runs side by side. ``--source train`` reads the counts the trainer kept over the whole run
+  (``visits.json``); ``--source eval`` plays episodes of the trained agent (``partaware.playback``) and
+  counts those, or reads the visits of a JSON file written by ``partaware eval --json``.
+- Fig. 13a (Montezuma's Revenge: the paths of the two agents in the first room): ``--trajectories K``
+  plays K episodes of each run and draws the agent's path in one room as lines over that room's frame,
+  in a second row.
+
+Positions exist only where the env reports them: SpriteMaze, and ALE games trained with
+``--env-backend ram`` (Seaquest, MontezumaRevenge, Hero: see envs/ram_positions.py). The default ALE
+backend hides the RAM, so its runs have no ``visits.json``.
+
+Coordinates: ALE positions are (y, x) in the pixels of the 84x84 observation, the same full screen that
+the 160x160 RGB frame shows, so the heat map is laid over the frame on 84x84 axes. SpriteMaze positions
+are maze cells, placed on the cells' pixels (``margin_px + cell * cell_px``) of the same picture.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import TrainConfig, load_json
+from ..envs import make_env
+from ..errors import ConfigError, UsageError
+from ..fileio import save_figure_atomic
+from ..games import short_name
+from ..metrics import VISITS_FILE, VisitCounts
+from ..playback import Episode, load_agent, play, reports_positions
+
+NO_POSITIONS = (
+    "its environment reports no agent positions (the default ALE backend hides the RAM); train with "
+    "--env-backend ram (Seaquest, Hero, MontezumaRevenge) or on SpriteMaze to get visit counts"
+)
+OBS = 84.0
+
+
+@dataclasses.dataclass
+class Geometry:
+    """How a game's positions map onto the 84x84 picture: ``offset + (p + centre) * span / extent``."""
+
+    offset: float = 0.0
+    span: float = OBS
+    extent: float = OBS
+    centre: float = 0.0
+    #: pixels between the drawn paths of successive episodes: paths on a grid of cells would hide each other
+    spread: float = 0.0
+
+    @classmethod
+    def of(cls, env: Any) -> Geometry:
+        maze = getattr(env, "maze_size", None)
+        if maze:  # SpriteMaze: cells of cell_px pixels, the maze centred with margin_px of wall
+            return cls(float(env.margin_px), float(maze * env.cell_px), float(maze), 0.5, 0.12 * env.cell_px)
+        return cls()
+
+    def to_pixels(self, positions: np.ndarray) -> np.ndarray:
+        return self.offset + (np.asarray(positions, np.float64) + self.centre) * self.span / self.extent
+
+    def grid_extent(self, side: int, bin_size: float) -> tuple[float, float]:
+        """Where a (side x side) grid of ``bin_size`` position units starts and ends, in picture pixels."""
+        return self.offset, self.offset + side * bin_size * self.span / self.extent
+
+
+@dataclasses.dataclass
+class Panel:
+    label: str
+    cfg: TrainConfig
+    visits: VisitCounts
+    global_step: int | None
+    episodes: list[Episode] = dataclasses.field(default_factory=list)
+    room_frames: dict[int, np.ndarray] = dataclasses.field(default_factory=dict)
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ConfigError(f"{path} is not a readable JSON file: {exc}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: not a JSON object")
+    return data
+
+
+def _label(cfg: TrainConfig) -> str:
+    return f"{short_name(cfg.game)} {cfg.bonus} s{cfg.seed}"
+
+
+def has_rooms(cfg: TrainConfig) -> bool:
+    """Whether the game's positions come with rooms (MontezumaRevenge, Hero; ``envs.ram_positions``)."""
+    if cfg.game == "SpriteMaze" or cfg.env_backend != "ram":
+        return False
+    from ..envs.ram_positions import ram_layout
+
+    return ram_layout(cfg.game).room_addr is not None
+
+
+def check_inputs(runs: list[Path], source: str, trajectories: int, room: int | None = None) -> None:
+    """Refuse, before anything is played, what cannot give a figure (one line each)."""
+    for run in map(Path, runs):
+        if run.suffix == ".json" and run.is_file():
+            if source != "eval":
+                raise UsageError(
+                    f"{run}: an eval JSON is read with --source eval; --source train reads run directories"
+                )
+            if trajectories:
+                raise UsageError(f"{run}: --trajectories plays the agent; give its run directory, not an eval JSON")
+            data = _read_json(run)
+            if "config" not in data or "visits" not in data:
+                raise ConfigError(f"{run}: not a JSON file written by `partaware eval --json`")
+            if not data["visits"]:
+                raise ConfigError(f"{run}: no visit counts: {NO_POSITIONS}")
+            cfg = TrainConfig.from_dict(data["config"])
+        elif source == "train":
+            if not (run / "config.json").is_file():
+                raise ConfigError(f"{run}: not a run directory (no config.json); --source train reads run directories")
+            if not (run / VISITS_FILE).is_file():
+                raise ConfigError(f"{run}: no visit counts ({VISITS_FILE}): {NO_POSITIONS}")
+            cfg = load_json(run / "config.json")
+        else:
+            cfg = load_agent(run).cfg
+        if trajectories and not reports_positions(cfg):
+            raise ConfigError(f"{run}: no positions to draw: {NO_POSITIONS}")
+        if source == "eval" and not reports_positions(cfg):
+            raise ConfigError(f"{run}: no visit counts: {NO_POSITIONS}")
+        if room and not has_rooms(cfg):
+            raise UsageError(f"--room {room}: {cfg.game} has no rooms ({run})")
+
+
+def collect(
+    run: Path,
+    source: str,
+    episodes: int,
+    trajectories: int,
+    greedy: bool,
+    seed: int,
+    device: str,
+    progress: bool,
+) -> Panel:
+    """One run's counts (and, with ``trajectories``, its played episodes)."""
+    run = Path(run)
+    if run.suffix == ".json" and run.is_file():
+        data = _read_json(run)
+        cfg = TrainConfig.from_dict(data["config"])
+        return Panel(_label(cfg) + " (eval)", cfg, VisitCounts.from_state(data["visits"]), data.get("global_step"))
+    if source == "train":
+        cfg = load_json(run / "config.json")
+        data = _read_json(run / VISITS_FILE)
+        panel = Panel(_label(cfg), cfg, VisitCounts.from_state(data), data.get("global_step"))
+        if trajectories:
+            agent = load_agent(run, device)
+            pb = play(agent, trajectories, greedy=greedy, seed=seed, room_frames=True, progress=progress)
+            panel.episodes, panel.room_frames = pb.episodes, pb.room_frames
+        return panel
+    agent = load_agent(run, device)
+    pb = play(agent, max(episodes, trajectories), greedy=greedy, seed=seed, room_frames=True, progress=progress)
+    if pb.visits is None:
+        raise ConfigError(f"{run}: no visit counts: {NO_POSITIONS}")
+    visits = VisitCounts(pb.visits.bin_size, pb.visits.extent)
+    for episode in pb.episodes[:episodes]:
+        visits.update(
+            {"position": episode.positions, **({"room": episode.rooms} if episode.rooms is not None else {})},
+            np.zeros(len(episode.positions), dtype=bool),
+        )
+    return Panel(
+        _label(agent.cfg) + f" ({episodes} eval episodes)",
+        agent.cfg,
+        visits,
+        agent.global_step,
+        pb.episodes[:trajectories],
+        pb.room_frames,
+    )
+
+
+def background(cfg: TrainConfig, seed: int) -> tuple[np.ndarray, int, Geometry, bool]:
+    """The game's frame after a seeded reset (160x160x3), its room, the position geometry, and whether the
+    game has rooms."""
+    env = make_env(dataclasses.replace(cfg, num_envs=1), with_rgb=True)
+    try:
+        env.reset(seed=seed)
+        frame = env.rgb()[0].transpose(1, 2, 0).copy()
+        room = 0
+        with_rooms = bool(getattr(env, "has_rooms", False))
+        if with_rooms:
+            room = int(env.positions()[1][0])
+        return frame, room, Geometry.of(env), with_rooms
+    finally:
+        env.close()
+
+
+#: a move longer than this (84x84 pixels) within an episode is a respawn after a lost life, not a path
+JUMP_PX = 16.0
+
+
+def _segments(points: np.ndarray, keep: np.ndarray) -> list[np.ndarray]:
+    """The runs of consecutive points where ``keep`` holds, cut where the agent jumps (a respawn)."""
+    if len(points) > 1:
+        jump = np.linalg.norm(np.diff(points, axis=0), axis=1) > JUMP_PX
+        keep = keep.copy()
+        cut = np.flatnonzero(jump) + 1  # a lone point at each cut ends the run before it
+        points = np.insert(points, cut, np.nan, axis=0)
+        keep = np.insert(keep, cut, False)
+    out, start = [], None
+    for i, k in enumerate([*keep.tolist(), False]):
+        if k and start is None:
+            start = i
+        elif not k and start is not None:
+            out.append(points[start:i])
+            start = None
+    return out
+
+
+def heatmap_figure(
+    runs: list[Path],
+    out: Path,
+    source: str = "train",
+    room: int | None = None,
+    episodes: int = 5,
+    trajectories: int = 0,
+    greedy: bool = False,
+    seed: int = 0,
+    device: str = "cpu",
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Draw the figure; returns what was drawn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    if not runs:
+        raise UsageError("name at least one run")
+    check_inputs(runs, source, trajectories, room)
+    panels = [collect(run, source, episodes, trajectories, greedy, seed, device, progress) for run in runs]
+    rows = 2 if trajectories else 1
+    fig, axes = plt.subplots(rows, len(panels), figsize=(4.2 * len(panels), 4.4 * rows), squeeze=False)
+    drawn = []
+    for j, panel in enumerate(panels):
+        frame, start_room, geo, with_rooms = background(panel.cfg, seed)
+        shown = start_room if room is None else room
+        note = ""
+        if shown != start_room:
+            if shown in panel.room_frames:
+                frame = panel.room_frames[shown]
+            else:
+                frame = np.full_like(frame, 90)
+                note = f" (no frame of room {shown} seen: plain background)"
+        grid = panel.visits.grid(shown) if with_rooms else panel.visits.grid(0)
+        side = grid.shape[0]
+        x0, x1 = geo.grid_extent(side, panel.visits.bin_size)
+        ax = axes[0, j]
+        ax.imshow(frame, extent=(0, OBS, OBS, 0), interpolation="nearest")
+        total = int(grid.sum())
+        if total:
+            heat = np.ma.masked_equal(grid, 0)
+            im = ax.imshow(
+                heat,
+                extent=(x0, x1, x1, x0),
+                cmap="autumn",  # red to yellow: seen on Seaquest's blue water and Montezuma's black rooms alike
+                alpha=0.75,
+                norm=LogNorm(vmin=1, vmax=max(2, int(grid.max()))),
+                interpolation="nearest",
+            )
+            fig.colorbar(im, ax=ax, fraction=0.046, pad=0.02, label="visits (log scale)")
+        else:
+            note += " (no visits in this room)"
+        ax.set_xlim(0, OBS)
+        ax.set_ylim(OBS, 0)
+        step = "" if panel.global_step is None else f", step {panel.global_step:,}"
+        where = f", room {shown}" if with_rooms else ""
+        ax.set_title(f"{panel.label}\n{total:,} visits{where}{step}{note}", fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        entry = {"label": panel.label, "game": panel.cfg.game, "bonus": panel.cfg.bonus, "room": shown}
+        entry["visits"] = total
+        if trajectories:
+            ax = axes[1, j]
+            ax.imshow(frame, extent=(0, OBS, OBS, 0), interpolation="nearest")
+            colours = plt.get_cmap("tab10")
+            for k, episode in enumerate(panel.episodes):
+                pts = geo.to_pixels(episode.positions) + (k - (len(panel.episodes) - 1) / 2) * geo.spread
+                keep = np.ones(len(pts), bool) if episode.rooms is None else episode.rooms == shown
+                for n, seg in enumerate(_segments(pts, keep)):
+                    label = f"episode {k + 1}: return {episode.ret:g}" if n == 0 else None
+                    ax.plot(seg[:, 1], seg[:, 0], "-", color=colours(k % 10), lw=1.4, alpha=0.85, label=label)
+                    ax.plot(seg[0, 1], seg[0, 0], "o", color=colours(k % 10), ms=4)
+                    if len(seg) > 1:  # an arrowhead where the path leaves the picture or the episode ends
+                        ax.annotate(
+                            "",
+                            xy=(seg[-1, 1], seg[-1, 0]),
+                            xytext=(seg[-2, 1], seg[-2, 0]),
+                            arrowprops=dict(arrowstyle="-|>", color=colours(k % 10), lw=1.4),
+                        )
+            ax.set_xlim(0, OBS)
+            ax.set_ylim(OBS, 0)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_title(f"{panel.label}: {len(panel.episodes)} trajectories{where}", fontsize=9)
+            if panel.episodes:
+                ax.legend(fontsize=7, loc="lower right", framealpha=0.7)
+            entry["trajectories"] = len(panel.episodes)
+        drawn.append(entry)
+    fig.suptitle(
+        "activity areas: visit counts, log scale (Fig. 14)"
+        + ("\nand trajectories (Fig. 13a)" if trajectories else "")
+        + f"\nsource: {'the training run' if source == 'train' else 'evaluation episodes'}",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    save_figure_atomic(fig, Path(out))
+    plt.close(fig)
+    return {"out": str(out), "source": source, "panels": drawn}
