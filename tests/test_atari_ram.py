@@ -16,6 +16,7 @@ from partaware.envs.atari_ram import (
     positions_supported,
     ram_layout,
 )
+from partaware.envs.ram_positions import sprite_box
 
 # Largest distance, in 84x84 observation pixels, between the RAM-derived position and the centre of
 # the sprite found by its colours, measured over thousands of frames (see atari_ram's docstring):
@@ -44,7 +45,11 @@ def test_table_and_supported_games():
     sq, mr = ram_layout("Seaquest"), ram_layout("MontezumaRevenge")
     assert (sq.x_addr, sq.y_addr, sq.room_addr) == (70, 97, None)
     assert (mr.x_addr, mr.y_addr, mr.room_addr) == (42, 43, 3)
-    assert set(RAM_LAYOUTS) == {"seaquest", "montezuma_revenge", "hero"}
+    assert set(RAM_LAYOUTS) == {"seaquest", "montezuma_revenge", "hero", "qbert", "zaxxon"}
+    qb, zx = ram_layout("Qbert"), ram_layout("ALE/Zaxxon-v5")
+    assert (qb.x_addr, qb.y_addr, qb.room_addr, qb.lag_frames) == (43, 67, None, 1)  # AtariARI
+    assert (zx.x_addr, zx.y_addr, zx.room_addr, zx.lag_frames) == (32, 33, None, 0)  # OC_Atari
+    assert not positions_supported("Solaris")  # no public RAM map of its position was found
 
 
 def test_bad_game_names_raise_clear_errors():
@@ -231,4 +236,99 @@ def test_same_observations_as_the_ale_vector_env_rgb_path(tmp_path):
             assert np.array_equal(r1[k], r2[k]), k
         assert np.array_equal(ref.rgb(), env.rgb())
     ref.close()
+    env.close()
+
+
+def test_position_from_ram_for_qbert_and_zaxxon():
+    ram = np.zeros(128, dtype=np.uint8)
+    ram[43], ram[67] = 77, 25  # Qbert on the top cube: columns 74..81, rows 17..35 (centre 26.5)
+    y, x, room = position_from_ram("Qbert", ram)
+    assert (y, x, room) == pytest.approx(((1.03 * 25 + 1) * 84 / 210, 78 * 84 / 160, 0))
+    assert abs(y - 26.5 * 84 / 210) < 0.2
+    ram[:] = 0
+    ram[32], ram[33] = 40, 40  # Zaxxon's ship at the start: columns 31..44, rows 111..122
+    y, x, room = position_from_ram("Zaxxon", ram)
+    assert (y, x, room) == pytest.approx((117 * 84 / 210, 37.75 * 84 / 160, 0))
+    ram[32] = 41  # x // 2 + 11 is still 31: the linear map is a quarter pixel off either way
+    assert position_from_ram("Zaxxon", ram)[1] == pytest.approx(38.25 * 84 / 160)
+
+
+def test_largest_blob_ignores_smaller_objects_of_the_agents_colour():
+    layout = ram_layout("Qbert")  # min_blob_pixels=30: Qbert's flashing discs have his colour
+    screen = np.zeros((210, 160, 3), dtype=np.uint8)
+    colour = np.array(layout.sprite_colours[0], dtype=np.uint8)
+    screen[60:78, 50:58] = colour  # Qbert: rows 60..77, columns 50..57
+    screen[138:140, 12:20] = colour  # the two discs, 16 px each
+    screen[138:140, 140:148] = colour
+    assert sprite_box(layout, screen) == (60, 77, 50, 57)
+    assert find_sprite(layout, screen) == pytest.approx((69 * 84 / 210, 54 * 84 / 160))
+    screen[60:78, 50:58] = 0  # only the discs: too small to be Qbert
+    assert sprite_box(layout, screen) is None and find_sprite(layout, screen) is None
+    # Without a blob threshold (Seaquest) every pixel of the colour counts, as before.
+    sub = np.zeros_like(screen)
+    sub[50:61, 70:86] = ram_layout("Seaquest").sprite_colours[0]
+    sub[55:56, 100:108] = ram_layout("Seaquest").sprite_colours[0]  # a torpedo
+    assert sprite_box(ram_layout("Seaquest"), sub) == (50, 60, 70, 107)
+
+
+# Scripted inputs (action, agent steps, expected sign of the change of (y, x) over the phase, 0 for
+# unchecked) from a fixed seed without sticky actions; none of them loses a life.
+NEW_GAME_SCRIPTS = {
+    # Qbert appears on the top cube after ~37 steps. His joystick is diagonal: RIGHT hops down-right,
+    # LEFT up-left, DOWN down-left, UP up-right; a hop takes ~7 steps, finished by the NOOPs.
+    "Qbert": [
+        ("NOOP", 40, (0, 0)),
+        ("RIGHT", 14, (1, 1)),
+        ("NOOP", 6, (0, 0)),
+        ("LEFT", 7, (-1, -1)),
+        ("NOOP", 6, (0, 0)),
+        ("DOWN", 7, (1, -1)),
+        ("NOOP", 6, (0, 0)),
+        ("UP", 7, (-1, 1)),
+    ],
+    # Zaxxon's ship flies from the start; UP dives (down the screen), DOWN climbs.
+    "Zaxxon": [
+        ("NOOP", 5, (0, 0)),
+        ("RIGHT", 15, (0, 1)),
+        ("LEFT", 25, (0, -1)),
+        ("UP", 10, (1, 0)),
+        ("DOWN", 10, (-1, 0)),
+    ],
+}
+
+
+# (y, x) tolerances in observation pixels, tighter than TOL_Y, TOL_X so that a wrong lag fails: on
+# these scripts the largest errors are 0.56 and 0 (Qbert; with no lag x would be 0.53 off) and 0.8
+# (the banking ship, 2 native rows) and 0.13 (Zaxxon).
+NEW_GAME_TOL = {"Qbert": (0.9, 0.3), "Zaxxon": (1.0, 0.3)}
+
+
+@pytest.mark.ale
+@pytest.mark.parametrize("game", list(NEW_GAME_SCRIPTS))
+def test_qbert_and_zaxxon_ram_positions_match_the_rendered_sprite(game):
+    tol_y, tol_x = NEW_GAME_TOL[game]
+    env = RamAtariVecEnv(game, 1, sticky_action_prob=0.0)
+    assert not env.has_rooms
+    env.reset(seed=0)
+    names = env.action_meanings
+    found = steps = 0
+    lives = None
+    for name, k, signs in NEW_GAME_SCRIPTS[game]:
+        start, _ = env.positions()
+        for _ in range(k):
+            _, _, term, trunc, info = env.step(np.array([names.index(name)]))
+            lives = info["lives"][0] if lives is None else lives
+            assert not term[0] and not trunc[0] and info["lives"][0] == lives  # the script never dies
+            steps += 1
+            seen = find_sprite(env.layout, env.screen(0))  # the newest frame, not max-pooled
+            if seen is None:
+                continue  # Qbert has not arrived yet
+            found += 1
+            y, x = info["position"][0]
+            assert abs(y - seen[0]) <= tol_y and abs(x - seen[1]) <= tol_x, (name, (y, x), seen)
+        end, _ = env.positions()
+        for axis, sign in enumerate(signs):
+            if sign:
+                assert sign * (end[0, axis] - start[0, axis]) > 2, (name, axis, start, end)
+    assert found >= steps - (40 if game == "Qbert" else 0)
     env.close()

@@ -40,7 +40,7 @@ BAD = [
     (["--total-steps", "many"], "invalid int value"),
     (["--no-such-flag"], "unrecognized arguments"),
     (["--game", "SpriteMaze", "--maze-size", "17"], "--maze-size must be between 2 and 16"),
-    (["--env-backend", "ram", "--game", "Qbert"], "no RAM address"),
+    (["--env-backend", "ram", "--game", "Solaris"], "no RAM address"),
 ]
 
 

@@ -735,7 +735,7 @@ def _add_after_training_parsers(sub: Any) -> None:
         description="For each RUN, draw how often its agent was in each place as a log-scaled heat map over a "
         "frame of the game (Fig. 14), runs side by side; --trajectories K adds a row with the paths of K played "
         "episodes in one room (Fig. 13a). Positions exist only for SpriteMaze and for ALE runs trained with "
-        "--env-backend ram (Seaquest, Hero, MontezumaRevenge).",
+        "--env-backend ram (Seaquest, Qbert, Zaxxon, Hero, MontezumaRevenge).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     hm.add_argument(

@@ -80,7 +80,7 @@ class TrainConfig:
         "vector",
         "ALE backend: vector (ale-py's C++ AtariVectorEnv, fastest) or ram (one "
         "ALE per env in Python, reads RAM so the run logs the agent's position coverage "
-        "and rooms; Seaquest, MontezumaRevenge and Hero, see envs/ram_positions.py)",
+        "and rooms; Seaquest, Qbert, Zaxxon, Hero and MontezumaRevenge, see envs/ram_positions.py)",
         choices=("vector", "ram"),
     )
 

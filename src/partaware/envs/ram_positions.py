@@ -15,6 +15,17 @@ mila-iqia/atari-representation-learning:
 * Seaquest: player x is byte 70, player y is byte 97.
 * MontezumaRevenge: room number is byte 3, player x is byte 42, player y is byte 43.
 * Hero: player x is byte 27, player y is byte 31, room (screen within the level) is byte 28.
+* Qbert: player x is byte 43, player y is byte 67 (AtariARI also names byte 35 ``player_column``,
+  the cube column; it is not used: bytes 43 and 67 are pixel positions that follow Qbert through
+  his hops).
+
+Zaxxon and Solaris are not in AtariARI. For Zaxxon the bytes come from the RAM extraction of
+OC_Atari (Delfosse et al. 2023, "OCAtari: Object-Centric Atari 2600 Reinforcement Learning
+Environments", repository k4ntz/OC_Atari, ``ocatari/ram/zaxxon.py``): the ship's x is byte 32 and
+its altitude byte 33. For Solaris no public map of the player's position was found (searched:
+AtariARI's ``ram_annotations.py``, every stored version of OC_Atari's ``ocatari/ram`` and
+``ocatari/vision``, code and web search for Solaris RAM maps; ALE's own Solaris settings read only
+score and lives), so Solaris has no entry and no position.
 
 Each was then checked, and the screen mapping fitted, on ale-py 0.12.1 by locating the agent's
 sprite by its exact palette colour in ``ALEInterface.getScreenRGB()`` (frame skip 1, no sticky
@@ -44,12 +55,50 @@ actions) and comparing it with the RAM (in native 210x160 screen pixels):
   playfield, partly hidden, as he enters a screen from above. The reference point is the torso's centre: column
   ``x + 4``, row ``146 - y``. The room byte read 0 on the first screen and 1 on the second; it
   counts screens within a level, so rooms of different levels (byte 117) share numbers.
+
+Qbert and Zaxxon were checked the same way with ``tools/calibrate_ram_positions.py`` (which also
+reproduces the Seaquest mapping above); other objects share the agent's colour in both games, so
+the sprite is the largest 8-connected blob of its colour (``RamLayout.min_blob_pixels``), and the
+agreement is given for the frames more than 90 frames from a lost life (a dying sprite need not
+follow the RAM) as well as for all frames:
+
+* Qbert (``--game Qbert --frames 20000 --explore``: 20,000 frames of level 1, round 1, from the
+  Go-Explore-like search restarting from cells where Qbert was at rest; sprite found on 15,201, of
+  which 8,977 away from a lost life, with x 16..141, y 10..175, the whole pyramid): Qbert (colour
+  (181, 83, 40), 8 px wide, 17..20 px tall as the hop animates) occupies columns ``x-3 .. x+4`` of
+  the frame *after* the RAM was read (one frame of lag, as in MontezumaRevenge); centre column
+  ``x + 1``: exact on 99.6% of those frames, largest error 1.5 px. Rows are linear in y but not
+  one to one: cubes 28 RAM units apart are drawn 28..30 rows apart, so the fitted centre row is
+  ``1.03 y + 1``: within 1 px on 92.6%, within 2 px on 99.4%, largest error 4.5 px (his sprite is
+  clipped at the top edge, row 10, as he arrives, and on the bottom row). Near a lost life the
+  errors are large (up to 51 px of y, 160 px of x): when Qbert jumps off the pyramid the sprite
+  falls faster than byte 67, and off the left edge byte 43 wraps to 162. So the position is the
+  sprite's pixel position, not the cube; a cube lookup table is not needed. Caveats for visit
+  counts: before Qbert first appears in a game (the first ~150 frames) bytes 43 and 67 read 0
+  (the top-left cell), and after a fall byte 67 keeps the value it fell to (153..207 seen) while he
+  is off screen. The flying discs flash through Qbert's colour (16 px each, so the blob threshold
+  is 30 px); while he rides one the blob includes the disc. Later rounds, whose cubes have other
+  colours, were not checked.
+* Zaxxon (``--game Zaxxon --frames 20000``: 20,000 frames of a random agent, space and fortress;
+  sprite found on 16,305, not found on the 3,492 frames of explosions (byte 102, the ship's
+  sprite, = 216); x 16..126, y 10..41, and the ship stops at x 16 and at y 10 and 41): the ship
+  (colour (213, 130, 74), 14 px wide, 10 or 12 px tall by its banking sprite) occupies columns
+  ``x//2+11 .. x//2+24`` and its bottom row is ``202 - 2y`` on the same frame (no lag). Linear
+  with scale 1/2: centre column ``x/2 + 17.75`` is within 0.25 px on 99.4% of the frames (the
+  half pixel of ``x//2``). Centre row ``197 - 2y``: exact on 70.9%, within 1 px on 87.1%, within
+  2 px on 96.7%: the sprite drawn while banking (byte 102 = 184) is 2 px higher, and a shot
+  touching the ship makes the blob 17..20 px tall. The largest errors (69.5 px of y, 108 px of x,
+  36 frames, 0.2%) are frames where the ship is over a fortress wall of the same colour, whose
+  blob is then taken. The position is the ship's place on the screen: its lateral position and
+  altitude (joystick UP dives, i.e. moves it down the screen); how far it has flown into the
+  level is not part of it. No rooms.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from ..errors import ConfigError
@@ -86,6 +135,10 @@ class RamLayout:
     #: Native screen rows that hold the playfield (the sprite is searched there only).
     play_rows: tuple[int, int]
     source: str
+    #: ``None``: the sprite is every pixel with its colours. A number: the sprite is the largest
+    #: 8-connected blob of them, and is not found when that blob has fewer pixels (for games where
+    #: other objects share the agent's colour, e.g. Qbert's flashing discs, Zaxxon's shots).
+    min_blob_pixels: int | None = None
 
 
 # Addresses: AtariARI (Anand et al. 2019, mila-iqia/atari-representation-learning,
@@ -140,6 +193,42 @@ RAM_LAYOUTS: dict[str, RamLayout] = {
         play_rows=(40, 210),
         source="AtariARI ram_annotations.py (Anand et al. 2019): montezumarevenge room_number=3, "
         "player_x=42, player_y=43",
+    ),
+    # AtariARI qbert: player_x 43, player_y 67 (pixel positions; player_column 35 is the cube
+    # column, not used). Sprite cols x-3..x+4, drawn one frame after the RAM; rows scale 1.03.
+    "qbert": RamLayout(
+        rom="qbert",
+        x_addr=43,
+        y_addr=67,
+        room_addr=None,
+        x_scale=1.0,
+        x_offset=1.0,
+        y_scale=1.03,
+        y_offset=1.0,
+        lag_frames=1,
+        sprite_colours=((181, 83, 40),),
+        play_rows=(10, 210),
+        source="AtariARI ram_annotations.py (Anand et al. 2019): qbert player_x=43, player_y=67",
+        min_blob_pixels=30,  # the two flying discs flash in Qbert's colour (16 px each)
+    ),
+    # Not in AtariARI. OC_Atari (Delfosse et al. 2023, k4ntz/OC_Atari, ocatari/ram/zaxxon.py): the
+    # player's x is byte 32 and its altitude byte 33. Ship cols x//2+11 .. x//2+24, bottom row
+    # 202-2y, no lag.
+    "zaxxon": RamLayout(
+        rom="zaxxon",
+        x_addr=32,
+        y_addr=33,
+        room_addr=None,
+        x_scale=0.5,
+        x_offset=17.75,
+        y_scale=-2.0,
+        y_offset=197.0,
+        lag_frames=0,
+        sprite_colours=((213, 130, 74),),
+        play_rows=(20, 195),
+        source="OC_Atari ocatari/ram/zaxxon.py (Delfosse et al. 2023): player x=32, altitude=33 "
+        "(not annotated in AtariARI)",
+        min_blob_pixels=30,  # the ship's shots and some enemies share its colour
     ),
 }
 
@@ -196,15 +285,10 @@ def position_from_ram(game: str | RamLayout, ram: np.ndarray) -> tuple[float, fl
     return float(out[0, 0]), float(out[0, 1]), int(rooms[0])
 
 
-def find_sprite(game: str | RamLayout, screen: np.ndarray) -> tuple[float, float] | None:
-    """Locate the agent in a native RGB screen (210, 160, 3) by its palette colours.
-
-    Returns the centre of the bounding box of the sprite's pixels in the playfield as ``(y, x)``
-    in 84x84 observation pixels, or ``None`` when no pixel has the colours. This is the
-    measurement the calibration used; it is only reliable where nothing else on the screen has
-    the agent's colours (true in Seaquest and in MontezumaRevenge's first room).
-    """
-    layout = game if isinstance(game, RamLayout) else ram_layout(game)
+def sprite_box(layout: RamLayout, screen: np.ndarray) -> tuple[int, int, int, int] | None:
+    """The agent's bounding box ``(top, bottom, left, right)`` (inclusive native rows and columns)
+    in a native RGB screen (210, 160, 3), found by its palette colours in the playfield rows, or
+    ``None`` when it is not there (see ``RamLayout.min_blob_pixels``)."""
     mask = np.zeros(screen.shape[:2], dtype=bool)
     for colour in layout.sprite_colours:
         mask |= (screen == np.asarray(colour, dtype=np.uint8)).all(-1)
@@ -213,5 +297,29 @@ def find_sprite(game: str | RamLayout, screen: np.ndarray) -> tuple[float, float
     mask[hi:] = False
     if not mask.any():
         return None
+    if layout.min_blob_pixels is not None:
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+        best = 1 + int(np.argmax(stats[1:count, cv2.CC_STAT_AREA]))
+        if stats[best, cv2.CC_STAT_AREA] < layout.min_blob_pixels:
+            return None
+        left, top, width, height = (int(v) for v in stats[best, :4])
+        return top, top + height - 1, left, left + width - 1
     rows, cols = np.nonzero(mask)
-    return screen_to_obs((rows.min() + rows.max() + 1) / 2, (cols.min() + cols.max() + 1) / 2)
+    return int(rows.min()), int(rows.max()), int(cols.min()), int(cols.max())
+
+
+def find_sprite(game: str | RamLayout, screen: np.ndarray) -> tuple[float, float] | None:
+    """Locate the agent in a native RGB screen (210, 160, 3) by its palette colours.
+
+    Returns the centre of the sprite's bounding box (:func:`sprite_box`) as ``(y, x)`` in 84x84
+    observation pixels, or ``None`` when it is not found. This is the measurement the calibration
+    used; it is only reliable where nothing else on the screen has the agent's colours (true in
+    Seaquest and in MontezumaRevenge's first room) or, with ``min_blob_pixels``, where what else
+    has them is smaller than the agent and does not touch it.
+    """
+    layout = game if isinstance(game, RamLayout) else ram_layout(game)
+    box = sprite_box(layout, screen)
+    if box is None:
+        return None
+    top, bottom, left, right = box
+    return screen_to_obs((top + bottom + 1) / 2, (left + right + 1) / 2)

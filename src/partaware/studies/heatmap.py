@@ -11,7 +11,7 @@
   in a second row.
 
 Positions exist only where the env reports them: SpriteMaze, and ALE games trained with
-``--env-backend ram`` (Seaquest, MontezumaRevenge, Hero: see envs/ram_positions.py). The default ALE
+``--env-backend ram`` (Seaquest, Qbert, Zaxxon, Hero, MontezumaRevenge: see envs/ram_positions.py). The default ALE
 backend hides the RAM, so its runs have no ``visits.json``.
 
 Coordinates: ALE positions are (y, x) in the pixels of the 84x84 observation, the same full screen that
@@ -38,7 +38,7 @@ from ..playback import Episode, load_agent, play, reports_positions
 
 NO_POSITIONS = (
     "its environment reports no agent positions (the default ALE backend hides the RAM); train with "
-    "--env-backend ram (Seaquest, Hero, MontezumaRevenge) or on SpriteMaze to get visit counts"
+    "--env-backend ram (Seaquest, Qbert, Zaxxon, Hero, MontezumaRevenge) or on SpriteMaze to get visit counts"
 )
 OBS = 84.0
 
