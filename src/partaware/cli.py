@@ -407,6 +407,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_after_training_parsers(sub)
     _add_report_parser(sub)
+    _add_stability_parser(sub)
     return parser
 
 
@@ -1001,6 +1002,174 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_stability_parser(sub: Any) -> None:
+    """stability: the drifting-IDM experiment of issue 14 (is z stable where alpha and f drift?)."""
+    st = sub.add_parser(
+        "stability",
+        help="measure how much each bonus's input and bonus drift while the IDM keeps learning on a widening "
+        "stream, and its novelty AUC over time, no RL (see README)",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description="Collect transitions, hold out familiar and novel probe states, then train one IDM and every "
+        "variant's predictor together (per minibatch one IDM step, then one predictor step with the extra input "
+        "from the IDM as it is now) on a stream that widens from the familiar region to the whole space. At "
+        "every evaluation: the drift of z, alpha and f, the change and rank correlation of each variant's bonus, "
+        "and the novelty AUC. Writes stability.json, stability.md and stability.png.",
+    )
+    st.add_argument(
+        "--quick",
+        action="store_true",
+        help="the small setting (3 seeds, short training; under 5 minutes on a 2-core CPU) instead of the full one",
+    )
+    st.add_argument(
+        "--source",
+        choices=("maze", "atari"),
+        default="maze",
+        help="SpriteMaze frames, or ALE frames with the agent's position read from RAM",
+    )
+    st.add_argument(
+        "--game",
+        default="Seaquest",
+        type=_game,
+        help="ALE game for --source atari (positions from RAM: see partaware.envs.ram_positions)",
+    )
+    st.add_argument("--seed", type=_seed(), default=1, help="first seed; the seeds are S, S+1, ...")
+    st.add_argument("--num-seeds", type=_int("num_seeds", 1, 1000), default=None, help="seeds (default: 3)")
+    st.add_argument(
+        "--out", default=None, type=_out_dir("out"), help="output directory (default runs/stability-<source>[-quick])"
+    )
+    st.add_argument(
+        "--idm-input",
+        choices=("gray84", "rgb160"),
+        default="gray84",
+        help="IDM input (gray84 by default here: 4.6x cheaper on a CPU; rgb160 is the paper's)",
+    )
+    st.add_argument(
+        "--transitions", type=_int("transitions", 100, 10**7), default=None, help="transitions collected per seed"
+    )
+    st.add_argument(
+        "--steps",
+        type=_int("steps", 2, 10**7),
+        default=None,
+        help="minibatches: one IDM step, then one step of every predictor (default: 120 quick, 2000 full)",
+    )
+    st.add_argument(
+        "--evals", type=_int("evals", 2, 1000), default=None, help="evaluations after the start (default: 5 / 10)"
+    )
+    st.add_argument(
+        "--idm-pretrain-steps",
+        type=_int("idm_pretrain_steps", 0, 10**7),
+        default=None,
+        help="IDM steps on the familiar region before the run (0: untrained at the start; default 400 quick, 600 full)",
+    )
+    st.add_argument(
+        "--frozen-idm",
+        action="store_true",
+        help="control: the IDM does not learn during the run (as in `novelty`); its drift is then exactly 0",
+    )
+    st.add_argument(
+        "--split-x",
+        type=_float("split_x", 0.0, 84.0),
+        default=None,
+        help="familiar = agent centre x <= this (84x84 pixels; default 42 for the maze, the median x for ALE)",
+    )
+    st.add_argument(
+        "--bonus-lr",
+        type=_float("bonus_lr", 0.0, low_open=True),
+        default=None,
+        help="predictor learning rate (default: the trainer's --bonus-lr; the IDM's is the trainer's --idm-lr)",
+    )
+    st.add_argument(
+        "--torch-threads",
+        type=_int("torch_threads", 0, checks.MAX_THREADS),
+        default=1,
+        help="torch threads (0 = torch's default; 1 by default: the nets and batches are small, and on a shared "
+        "2-core machine two threads made a predictor step 20x slower)",
+    )
+    st.add_argument(
+        "--variants",
+        nargs="+",
+        metavar="V",
+        default=None,
+        help="rows to run (default: all): rnd, 'part-rnd n=1', 'part-rnd n=3', 'part-rnd n=5', soft-rnd, "
+        "feature-rnd, oracle",
+    )
+    st.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
+    st.add_argument(
+        "--precision",
+        default="fp32",
+        choices=("fp32", "bf16", "auto"),
+        help="compute precision of the IDM and the variants' nets, as train --precision",
+    )
+
+
+def _cmd_stability(args: argparse.Namespace) -> int:
+    import dataclasses as dc
+
+    from .studies.stability import FULL, QUICK, VARIANTS, markdown_table, run_stability
+
+    settings = QUICK if args.quick else FULL
+    variants = VARIANTS
+    if args.variants:
+        known = {v.name: v for v in VARIANTS}
+        unknown = [name for name in args.variants if name not in known]
+        if unknown:
+            raise UsageError(
+                f"--variants: unknown {', '.join(map(repr, unknown))}; choose from {', '.join(map(repr, known))}"
+            )
+        variants = tuple(known[name] for name in dict.fromkeys(args.variants))
+    changes: dict[str, Any] = {}
+    for name in ("transitions", "steps", "evals", "idm_pretrain_steps"):
+        if getattr(args, name) is not None:
+            changes[name] = getattr(args, name)
+    num_seeds = args.num_seeds if args.num_seeds is not None else len(settings.seeds)
+    checks.check_seed("seed", args.seed, num_seeds)
+    changes["seeds"] = tuple(range(args.seed, args.seed + num_seeds))
+    settings = dc.replace(settings, **changes)
+    if settings.evals > settings.steps:
+        raise UsageError(f"--evals {settings.evals} is more than the {settings.steps} --steps")
+    if settings.transitions < 10 * settings.held_out // 3:
+        settings = dc.replace(settings, held_out=max(10, settings.transitions // 10))
+    if args.source == "atari":
+        from .envs.atari_ram import positions_supported
+        from .games import check_game
+
+        check_game(args.game)
+        if not positions_supported(args.game):
+            raise UsageError(
+                f"--game {args.game}: no RAM address of the agent's position is known for it "
+                "(see partaware.envs.ram_positions)"
+            )
+    out = Path(
+        args.out
+        or f"runs/stability-{args.source}{'-' + args.game if args.source == 'atari' else ''}"
+        f"{'-' + args.idm_input if args.idm_input != 'gray84' else ''}{'-quick' if args.quick else ''}"
+    )
+    checks.check_output_dir("out", out)
+    if args.torch_threads:
+        import torch
+
+        torch.set_num_threads(args.torch_threads)
+    try:
+        result = run_stability(
+            args.source,
+            args.game,
+            settings,
+            out,
+            args.idm_input,
+            args.split_x,
+            variants=variants,
+            bonus_lr=args.bonus_lr,
+            progress=args.progress,
+            precision=args.precision,
+            freeze_idm=args.frozen_idm,
+        )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    print(markdown_table(result))
+    print(f"wrote {out / 'stability.md'}, {out / 'stability.json'}, {out / 'stability.png'}")
+    return 0
+
+
 COMMANDS = {
     "train": _train,
     "attention": _attention,
@@ -1013,6 +1182,7 @@ COMMANDS = {
     "idm-accuracy": _cmd_idm_accuracy,
     "heatmap": _cmd_heatmap,
     "report": _cmd_report,
+    "stability": _cmd_stability,
 }
 
 
