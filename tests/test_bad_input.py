@@ -178,7 +178,7 @@ BAD: list[tuple[str, list[str], str]] = [
     # -- novelty
     ("novelty seed", ["novelty", "--seed", "-1"], "must be >= 0"),
     ("novelty out is a file", ["novelty", "--out", "notes.txt"], "not a directory"),
-    ("novelty no RAM", ["novelty", "--source", "atari", "--game", "Qbert"], "no RAM address"),
+    ("novelty no RAM", ["novelty", "--source", "atari", "--game", "Solaris"], "no RAM address"),
     ("novelty split nan", ["novelty", "--split-x", "nan"], "finite"),
     ("novelty lr", ["novelty", "--bonus-lr", "0"], "must be > 0"),
     ("novelty seeds", ["novelty", "--num-seeds", "0"], "must be >= 1"),
