@@ -510,29 +510,30 @@ def _compare(args: argparse.Namespace) -> int:
     return run(args)
 
 
-def _novelty(args: argparse.Namespace) -> int:
+def _study_setup(
+    args: argparse.Namespace, settings: Any, all_variants: Any, fields: tuple[str, ...]
+) -> tuple[Any, Any]:
+    """What the off-policy studies (novelty, stability) share: the variants picked by name, the settings the
+    flags in ``fields`` override, the seeds, a held-out set that fits the transitions, and a game whose
+    agent position the RAM holds. Returns (settings, variants)."""
     import dataclasses as dc
 
-    from .studies.novelty import FULL, QUICK, VARIANTS, run_novelty
-
-    settings = QUICK if args.quick else FULL
-    variants = VARIANTS
+    variants = all_variants
     if args.variants:
-        known = {v.name: v for v in VARIANTS}
+        known = {v.name: v for v in all_variants}
         unknown = [name for name in args.variants if name not in known]
         if unknown:
             raise UsageError(
                 f"--variants: unknown {', '.join(map(repr, unknown))}; choose from {', '.join(map(repr, known))}"
             )
-        variants = tuple(known[name] for name in args.variants)
-    changes: dict[str, Any] = {}
-    for name in ("transitions", "idm_steps", "predictor_steps"):
-        if getattr(args, name) is not None:
-            changes[name] = getattr(args, name)
+        variants = tuple(known[name] for name in dict.fromkeys(args.variants))
+    changes: dict[str, Any] = {name: getattr(args, name) for name in fields if getattr(args, name) is not None}
     num_seeds = args.num_seeds if args.num_seeds is not None else len(settings.seeds)
     checks.check_seed("seed", args.seed, num_seeds)
     changes["seeds"] = tuple(range(args.seed, args.seed + num_seeds))
     settings = dc.replace(settings, **changes)
+    if getattr(settings, "evals", 0) > getattr(settings, "steps", float("inf")):
+        raise UsageError(f"--evals {settings.evals} is more than the {settings.steps} --steps")
     if settings.transitions < 10 * settings.held_out // 3:
         settings = dc.replace(settings, held_out=max(10, settings.transitions // 10))
     if args.source == "atari":
@@ -545,6 +546,15 @@ def _novelty(args: argparse.Namespace) -> int:
                 f"--game {args.game}: no RAM address of the agent's position is known for it "
                 "(see partaware.envs.ram_positions)"
             )
+    return settings, variants
+
+
+def _novelty(args: argparse.Namespace) -> int:
+    from .studies.novelty import FULL, QUICK, VARIANTS, run_novelty
+
+    settings, variants = _study_setup(
+        args, QUICK if args.quick else FULL, VARIANTS, ("transitions", "idm_steps", "predictor_steps")
+    )
     out = Path(
         args.out
         or f"runs/novelty-{args.source}{'-' + args.game if args.source == 'atari' else ''}"
@@ -1103,42 +1113,11 @@ def _add_stability_parser(sub: Any) -> None:
 
 
 def _cmd_stability(args: argparse.Namespace) -> int:
-    import dataclasses as dc
-
     from .studies.stability import FULL, QUICK, VARIANTS, markdown_table, run_stability
 
-    settings = QUICK if args.quick else FULL
-    variants = VARIANTS
-    if args.variants:
-        known = {v.name: v for v in VARIANTS}
-        unknown = [name for name in args.variants if name not in known]
-        if unknown:
-            raise UsageError(
-                f"--variants: unknown {', '.join(map(repr, unknown))}; choose from {', '.join(map(repr, known))}"
-            )
-        variants = tuple(known[name] for name in dict.fromkeys(args.variants))
-    changes: dict[str, Any] = {}
-    for name in ("transitions", "steps", "evals", "idm_pretrain_steps"):
-        if getattr(args, name) is not None:
-            changes[name] = getattr(args, name)
-    num_seeds = args.num_seeds if args.num_seeds is not None else len(settings.seeds)
-    checks.check_seed("seed", args.seed, num_seeds)
-    changes["seeds"] = tuple(range(args.seed, args.seed + num_seeds))
-    settings = dc.replace(settings, **changes)
-    if settings.evals > settings.steps:
-        raise UsageError(f"--evals {settings.evals} is more than the {settings.steps} --steps")
-    if settings.transitions < 10 * settings.held_out // 3:
-        settings = dc.replace(settings, held_out=max(10, settings.transitions // 10))
-    if args.source == "atari":
-        from .envs.atari_ram import positions_supported
-        from .games import check_game
-
-        check_game(args.game)
-        if not positions_supported(args.game):
-            raise UsageError(
-                f"--game {args.game}: no RAM address of the agent's position is known for it "
-                "(see partaware.envs.ram_positions)"
-            )
+    settings, variants = _study_setup(
+        args, QUICK if args.quick else FULL, VARIANTS, ("transitions", "steps", "evals", "idm_pretrain_steps")
+    )
     out = Path(
         args.out
         or f"runs/stability-{args.source}{'-' + args.game if args.source == 'atari' else ''}"

@@ -9,10 +9,14 @@ each other.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 import torch
+
+from .agent.precision import resolve_precision
+from .config import TrainConfig, resolve
 
 #: side of the code grid (the IDM's 7x7 map) over the 84x84 frame
 GRID = 7
@@ -183,3 +187,22 @@ def split_by_position(data: Transitions, split_x: float | None, held_out: int, s
     return Split(
         train=train, familiar=fam, novel=nov, split_x=split_x, never_seen=never, novel_rest=data[novel[held_out:]]
     )
+
+
+def study_config(source: str, game: str, idm_input: str, precision: str, bonus_lr: float | None) -> TrainConfig:
+    """The training config whose nets, learning rates and statistics an off-policy study (novelty,
+    stability) uses: the game's (SpriteMaze for ``source="maze"``), on the CPU, in ``precision``."""
+    cfg = resolve(
+        TrainConfig(
+            game=game if source == "atari" else "SpriteMaze",
+            idm_input=idm_input,
+            progress=False,
+            device="cpu",
+            precision=resolve_precision(precision, "cpu"),
+        )
+    )
+    return cfg if bonus_lr is None else dataclasses.replace(cfg, bonus_lr=bonus_lr)
+
+
+#: the maze's split: the frame's middle, between maze columns 4 and 5 of the 10x10 maze
+MAZE_SPLIT_X = 42.0

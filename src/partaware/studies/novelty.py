@@ -36,14 +36,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..agent.precision import resolve_precision, use_precision
+from ..agent.precision import use_precision
 from ..bonus.attention import AttentionIDM
 from ..bonus.registry import make_bonus
-from ..config import TrainConfig, resolve
+from ..config import TrainConfig
 from ..fileio import save_figure_atomic, write_text_atomic
 from ..stats import mean_ci, roc_auc
 from ..transitions import (
     GRID,
+    MAZE_SPLIT_X,
     Split,
     Transitions,
     code_cell,
@@ -51,6 +52,7 @@ from ..transitions import (
     collect_maze,
     oracle_code,
     split_by_position,
+    study_config,
 )
 
 
@@ -220,19 +222,9 @@ def run_novelty(
     """The whole experiment over ``settings.seeds``; writes novelty.json, novelty.md and novelty.png. The
     IDM and every variant's nets run in ``precision`` (fp32, bf16 or auto, as ``train --precision``)."""
     out.mkdir(parents=True, exist_ok=True)
-    cfg = resolve(
-        TrainConfig(
-            game=game if source == "atari" else "SpriteMaze",
-            idm_input=idm_input,
-            progress=False,
-            device="cpu",
-            precision=resolve_precision(precision, "cpu"),
-        )
-    )
-    if bonus_lr is not None:
-        cfg = dataclasses.replace(cfg, bonus_lr=bonus_lr)
+    cfg = study_config(source, game, idm_input, precision, bonus_lr)
     if source == "maze" and split_x is None:
-        split_x = 42.0  # the frame's middle: between maze columns 4 and 5 of the 10x10 maze
+        split_x = MAZE_SPLIT_X
     rows: list[dict[str, Any]] = []
     seeds_info: list[dict[str, Any]] = []
     bar = None

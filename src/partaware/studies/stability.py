@@ -47,14 +47,15 @@ import numpy as np
 import torch
 
 from ..agent.networks import use_channels_last
-from ..agent.precision import resolve_precision, use_precision
+from ..agent.precision import use_precision
 from ..bonus.attention import AttentionIDM, code_change_fraction, soft_code, top_n_code
 from ..bonus.registry import make_bonus
-from ..config import TrainConfig, resolve
+from ..config import TrainConfig
 from ..fileio import save_figure_atomic, write_text_atomic
 from ..stats import mean_ci, roc_auc
 from ..transitions import (
     GRID,
+    MAZE_SPLIT_X,
     Split,
     Transitions,
     code_cell,
@@ -62,6 +63,7 @@ from ..transitions import (
     collect_maze,
     oracle_code,
     split_by_position,
+    study_config,
 )
 
 #: the code sizes whose z the IDM views hold (the part-rnd rows)
@@ -423,19 +425,9 @@ def run_stability(
     if settings.evals < 2 or settings.evals > settings.steps:
         raise ValueError(f"evals must be between 2 and the {settings.steps} steps, got {settings.evals}")
     out.mkdir(parents=True, exist_ok=True)
-    cfg = resolve(
-        TrainConfig(
-            game=game if source == "atari" else "SpriteMaze",
-            idm_input=idm_input,
-            progress=False,
-            device="cpu",
-            precision=resolve_precision(precision, "cpu"),
-        )
-    )
-    if bonus_lr is not None:
-        cfg = dataclasses.replace(cfg, bonus_lr=bonus_lr)
+    cfg = study_config(source, game, idm_input, precision, bonus_lr)
     if source == "maze" and split_x is None:
-        split_x = 42.0  # the frame's middle: between maze columns 4 and 5 of the 10x10 maze
+        split_x = MAZE_SPLIT_X
     bar = None
     if progress:
         from tqdm import tqdm
