@@ -99,7 +99,7 @@ def save_checkpoint(run_dir: Path, iteration: int, state: dict[str, Any], keep: 
     return final
 
 
-def _first_line(exc: BaseException) -> str:
+def first_line(exc: BaseException) -> str:
     lines = str(exc).strip().splitlines()
     return lines[0] if lines else type(exc).__name__
 
@@ -117,7 +117,7 @@ def load_file(path: Path, map_location: str | torch.device = "cpu") -> dict[str,
         with open(path, "rb") as fh:
             magic = fh.read(4)
     except OSError as exc:
-        raise CheckpointError(f"{path}: unreadable: {_first_line(exc)}") from None
+        raise CheckpointError(f"{path}: unreadable: {first_line(exc)}") from None
     if magic != b"PK\x03\x04":  # torch.save writes a zip archive
         what = "empty" if not magic else "not a torch checkpoint file"
         raise CheckpointError(f"{path}: unreadable (truncated or corrupt): {what}")
@@ -126,10 +126,10 @@ def load_file(path: Path, map_location: str | torch.device = "cpu") -> dict[str,
     except pickle.UnpicklingError as exc:
         raise UntrustedCheckpointError(
             f"{path}: refused, it holds objects other than tensors and plain values "
-            f"(weights_only load): {_first_line(exc)}"
+            f"(weights_only load): {first_line(exc)}"
         ) from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, KeyError, IndexError) as exc:
-        raise CheckpointError(f"{path}: unreadable (truncated or corrupt): {_first_line(exc)}") from None
+        raise CheckpointError(f"{path}: unreadable (truncated or corrupt): {first_line(exc)}") from None
     if not isinstance(state, dict) or "format" not in state:
         raise CheckpointError(f"{path}: not a partaware checkpoint")
     return state
@@ -162,10 +162,11 @@ def load_any(path: Path, map_location: str | torch.device = "cpu") -> tuple[dict
     return load_file(path, map_location), path
 
 
-def load_weights(module: torch.nn.Module, weights: Any, source: Path | str, what: str) -> None:
-    """``module.load_state_dict(weights)``, with a mismatch (another architecture, a tampered file) reported
-    as one :class:`CheckpointError` line instead of torch's page of missing and unexpected keys."""
+def load_weights(module: torch.nn.Module, weights: Any, source: Path | str, what: str, assign: bool = False) -> None:
+    """``module.load_state_dict(weights, assign=assign)``, with a mismatch (another architecture, a tampered
+    file) reported as one :class:`CheckpointError` line instead of torch's page of missing and unexpected keys.
+    ``assign`` takes the checkpoint's tensors as the parameters (for a module built on the meta device)."""
     try:
-        module.load_state_dict(weights)
-    except (RuntimeError, KeyError, TypeError, AttributeError) as exc:
-        raise CheckpointError(f"{source}: its {what} does not fit: {_first_line(exc)}") from None
+        module.load_state_dict(weights, assign=assign)
+    except (RuntimeError, KeyError, TypeError, AttributeError, ValueError) as exc:
+        raise CheckpointError(f"{source}: its {what} does not fit: {first_line(exc)}") from None

@@ -41,7 +41,7 @@ from .agent.networks import PolicyNet, use_channels_last
 from .agent.precision import resolve_precision, use_precision
 from .bonus.attention import AttentionIDM
 from .bonus.registry import needs_rgb
-from .checkpoint import CKPT_DIR, load_any, load_file
+from .checkpoint import CKPT_DIR, first_line, load_any, load_file, load_weights
 from .checks import check_seed
 from .config import TrainConfig
 from .envs import VecEnv, make_env
@@ -83,20 +83,15 @@ def reports_positions(cfg: TrainConfig) -> bool:
     return cfg.game == "SpriteMaze" or cfg.env_backend == "ram"
 
 
-def _first_line(exc: BaseException) -> str:
-    lines = str(exc).strip().splitlines()
-    return lines[0] if lines else type(exc).__name__
-
-
 def _assigned(factory: Any, weights: Any, ckpt: Path, what: str) -> torch.nn.Module:
     """``factory()`` built on the meta device (no initialisation, no memory), then given the checkpoint's
     tensors; a mismatch (another architecture, a tampered file) is one :class:`CheckpointError` line."""
     try:
         with torch.device("meta"):
             module = factory()
-        module.load_state_dict(weights, assign=True)
     except (RuntimeError, KeyError, TypeError, AttributeError, ValueError) as exc:
-        raise CheckpointError(f"{ckpt}: its {what} does not fit: {_first_line(exc)}") from None
+        raise CheckpointError(f"{ckpt}: its {what} does not fit: {first_line(exc)}") from None
+    load_weights(module, weights, ckpt, what, assign=True)
     if any(t.is_meta for t in (*module.parameters(), *module.buffers())):
         raise CheckpointError(f"{ckpt}: its {what} lacks some weights")
     return module.eval()
