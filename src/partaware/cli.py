@@ -335,19 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="the small setting (2 seeds, short training; under 5 minutes on a 2-core CPU) instead of the full one",
     )
-    nov.add_argument(
-        "--source",
-        choices=("maze", "atari"),
-        default="maze",
-        help="SpriteMaze frames, or ALE frames with the agent's position read from RAM",
-    )
-    nov.add_argument(
-        "--game",
-        default="Seaquest",
-        type=_game,
-        help="ALE game for --source atari (positions from RAM: see partaware.envs.ram_positions)",
-    )
-    nov.add_argument("--seed", type=_seed(), default=1, help="first seed; the seeds are S, S+1, ...")
+    _add_study_flags(nov)
     nov.add_argument(
         "--num-seeds", type=_int("num_seeds", 1, 1000), default=None, help="seeds (default: 2 quick, 3 full)"
     )
@@ -361,9 +349,6 @@ def build_parser() -> argparse.ArgumentParser:
         help="IDM input (gray84 by default here: 4.6x cheaper on a CPU)",
     )
     nov.add_argument(
-        "--transitions", type=_int("transitions", 100, 10**7), default=None, help="transitions collected per seed"
-    )
-    nov.add_argument(
         "--idm-steps", type=_int("idm_steps", 1, 10**7), default=None, help="IDM training steps (batch 64)"
     )
     nov.add_argument(
@@ -371,12 +356,6 @@ def build_parser() -> argparse.ArgumentParser:
         type=_int("predictor_steps", 1, 10**7),
         default=None,
         help="RND predictor steps per variant (batch 64)",
-    )
-    nov.add_argument(
-        "--split-x",
-        type=_float("split_x", 0.0, 84.0),
-        default=None,
-        help="familiar = agent centre x <= this (84x84 pixels; default 42 for the maze, the median x for ALE)",
     )
     nov.add_argument(
         "--bonus-lr",
@@ -397,13 +376,6 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="rows to run (default: all): rnd, icm, feature-rnd, soft-rnd, 'part-rnd n=1', 'part-rnd n=3', "
         "'part-rnd n=5', 'part-rnd n=20', oracle",
-    )
-    nov.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
-    nov.add_argument(
-        "--precision",
-        default="fp32",
-        choices=("fp32", "bf16", "auto"),
-        help="compute precision of the IDM and the variants' nets, as train --precision",
     )
     _add_after_training_parsers(sub)
     _add_report_parser(sub)
@@ -508,6 +480,40 @@ def _compare(args: argparse.Namespace) -> int:
         f.name: getattr(parsed, f.name) for f in dataclasses.fields(TrainConfig) if hasattr(parsed, f.name)
     }
     return run(args)
+
+
+def _add_study_flags(p: argparse.ArgumentParser) -> None:
+    """The flags the off-policy studies (novelty, stability) share, declared once (their handling is
+    :func:`_study_setup`)."""
+    p.add_argument(
+        "--source",
+        choices=("maze", "atari"),
+        default="maze",
+        help="SpriteMaze frames, or ALE frames with the agent's position read from RAM",
+    )
+    p.add_argument(
+        "--game",
+        default="Seaquest",
+        type=_game,
+        help="ALE game for --source atari (positions from RAM: see partaware.envs.ram_positions)",
+    )
+    p.add_argument("--seed", type=_seed(), default=1, help="first seed; the seeds are S, S+1, ...")
+    p.add_argument(
+        "--transitions", type=_int("transitions", 100, 10**7), default=None, help="transitions collected per seed"
+    )
+    p.add_argument(
+        "--split-x",
+        type=_float("split_x", 0.0, 84.0),
+        default=None,
+        help="familiar = agent centre x <= this (84x84 pixels; default 42 for the maze, the median x for ALE)",
+    )
+    p.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
+    p.add_argument(
+        "--precision",
+        default="fp32",
+        choices=("fp32", "bf16", "auto"),
+        help="compute precision of the IDM and the variants' nets, as train --precision",
+    )
 
 
 def _study_setup(
@@ -1030,19 +1036,7 @@ def _add_stability_parser(sub: Any) -> None:
         action="store_true",
         help="the small setting (3 seeds, short training; under 5 minutes on a 2-core CPU) instead of the full one",
     )
-    st.add_argument(
-        "--source",
-        choices=("maze", "atari"),
-        default="maze",
-        help="SpriteMaze frames, or ALE frames with the agent's position read from RAM",
-    )
-    st.add_argument(
-        "--game",
-        default="Seaquest",
-        type=_game,
-        help="ALE game for --source atari (positions from RAM: see partaware.envs.ram_positions)",
-    )
-    st.add_argument("--seed", type=_seed(), default=1, help="first seed; the seeds are S, S+1, ...")
+    _add_study_flags(st)
     st.add_argument("--num-seeds", type=_int("num_seeds", 1, 1000), default=None, help="seeds (default: 3)")
     st.add_argument(
         "--out", default=None, type=_out_dir("out"), help="output directory (default runs/stability-<source>[-quick])"
@@ -1052,9 +1046,6 @@ def _add_stability_parser(sub: Any) -> None:
         choices=("gray84", "rgb160"),
         default="gray84",
         help="IDM input (gray84 by default here: 4.6x cheaper on a CPU; rgb160 is the paper's)",
-    )
-    st.add_argument(
-        "--transitions", type=_int("transitions", 100, 10**7), default=None, help="transitions collected per seed"
     )
     st.add_argument(
         "--steps",
@@ -1077,12 +1068,6 @@ def _add_stability_parser(sub: Any) -> None:
         help="control: the IDM does not learn during the run (as in `novelty`); its drift is then exactly 0",
     )
     st.add_argument(
-        "--split-x",
-        type=_float("split_x", 0.0, 84.0),
-        default=None,
-        help="familiar = agent centre x <= this (84x84 pixels; default 42 for the maze, the median x for ALE)",
-    )
-    st.add_argument(
         "--bonus-lr",
         type=_float("bonus_lr", 0.0, low_open=True),
         default=None,
@@ -1102,13 +1087,6 @@ def _add_stability_parser(sub: Any) -> None:
         default=None,
         help="rows to run (default: all): rnd, 'part-rnd n=1', 'part-rnd n=3', 'part-rnd n=5', soft-rnd, "
         "feature-rnd, oracle",
-    )
-    st.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
-    st.add_argument(
-        "--precision",
-        default="fp32",
-        choices=("fp32", "bf16", "auto"),
-        help="compute precision of the IDM and the variants' nets, as train --precision",
     )
 
 
