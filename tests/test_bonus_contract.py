@@ -13,10 +13,12 @@ from partaware.studies.pretrain import save_pretrained
 NUM_ACTIONS = 5
 
 
-def _rollout(with_rgb, T=8, N=4, seed=0):
+def _rollout(with_rgb, T=8, N=4, seed=0, with_positions=False):
     g = torch.Generator().manual_seed(seed)
-    ro = Rollout.allocate(T, N, with_rgb=with_rgb, device=torch.device("cpu"))
+    ro = Rollout.allocate(T, N, with_rgb=with_rgb, device=torch.device("cpu"), with_positions=with_positions)
     ro.obs[:] = torch.randint(0, 256, ro.obs.shape, generator=g, dtype=torch.uint8)
+    if with_positions:
+        ro.positions[:] = torch.rand(ro.positions.shape, generator=g) * 84
     if with_rgb:
         ro.rgb[:] = torch.randint(0, 256, ro.rgb.shape, generator=g, dtype=torch.uint8)
     ro.actions[:] = torch.randint(0, NUM_ACTIONS, ro.actions.shape, generator=g)
@@ -38,7 +40,7 @@ BONUSES = [
     (b, inp)
     for b in available()
     for inp in ("gray84", "rgb160")
-    if not (b in ("none", "rnd", "icm") and inp == "rgb160")
+    if not (b in ("none", "rnd", "icm", "oracle-rnd") and inp == "rgb160")
 ]
 
 
@@ -56,8 +58,12 @@ def test_every_bonus_honours_the_contract(tiny_cfg, pretrained, name, idm_input)
         **extra,
     )
     bonus = make_bonus(cfg, NUM_ACTIONS, torch.device("cpu"))
-    ro = _rollout(needs_rgb(cfg))
-    bonus.init_stats(ro.next_frames.flatten(0, 1), None if ro.rgb is None else ro.rgb[1:].flatten(0, 1))
+    ro = _rollout(needs_rgb(cfg), with_positions=bonus.uses_positions)
+    bonus.init_stats(
+        ro.next_frames.flatten(0, 1),
+        None if ro.rgb is None else ro.rgb[1:].flatten(0, 1),
+        positions=None if ro.positions is None else ro.positions.flatten(0, 1),
+    )
     b = bonus.score(ro)
     # finite, non-negative, one per (step, env)
     assert b.shape == (ro.num_steps, ro.num_envs) and torch.isfinite(b).all() and (b >= 0).all()
@@ -75,7 +81,7 @@ def test_every_bonus_honours_the_contract(tiny_cfg, pretrained, name, idm_input)
     state = bonus.state_dict()
     again = make_bonus(cfg, NUM_ACTIONS, torch.device("cpu"))
     again.load_state_dict(state)
-    ro2 = _rollout(needs_rgb(cfg), seed=1)
+    ro2 = _rollout(needs_rgb(cfg), seed=1, with_positions=bonus.uses_positions)
     torch.manual_seed(5)
     b1 = bonus.score(ro2)
     torch.manual_seed(5)

@@ -213,7 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--bonus",
         nargs="+",
         default=["rnd", "part-rnd"],
-        choices=BONUS_CHOICES[:-1],
+        # not the two that need what a bench env lacks: a pretrained encoder, the agent's true position
+        choices=[b for b in BONUS_CHOICES if b not in ("fixed-feature-rnd", "oracle-rnd")],
         help="bonuses to measure (rnd first gives the ratios)",
     )
     bench.add_argument(

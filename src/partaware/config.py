@@ -46,7 +46,7 @@ RESUME_OVERRIDES = (
     "precision",  # checkpoints hold float32 weights in every precision
 )
 
-BONUS_CHOICES = ("none", "rnd", "part-rnd", "soft-rnd", "feature-rnd", "icm", "fixed-feature-rnd")
+BONUS_CHOICES = ("none", "rnd", "part-rnd", "soft-rnd", "feature-rnd", "icm", "oracle-rnd", "fixed-feature-rnd")
 
 
 @dataclass
@@ -314,6 +314,11 @@ def validate(cfg: TrainConfig) -> None:
     need(
         cfg.bonus != "fixed-feature-rnd" or cfg.fixed_encoder is not None,
         "--bonus fixed-feature-rnd needs --fixed-encoder PATH (see `partaware pretrain-idm --help`)",
+    )
+    need(
+        cfg.bonus != "oracle-rnd" or cfg.game == "SpriteMaze" or cfg.env_backend == "ram",
+        "--bonus oracle-rnd reads the agent's true position: train on SpriteMaze, or an ALE game with "
+        "--env-backend ram (Seaquest, Qbert, Zaxxon, Hero, MontezumaRevenge)",
     )
     checks.check_device("device", cfg.device)
     # The rollout is allocated in one piece: refuse one that cannot fit before numpy or torch try.

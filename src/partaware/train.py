@@ -38,7 +38,7 @@ from .bonus.registry import make_bonus, needs_rgb
 from .checkpoint import checkpoint_paths, load_latest, pack_numpy, save_checkpoint, unpack_numpy
 from .config import RESUME_OVERRIDES, TrainConfig, save_json
 from .envs import VecEnv, make_env
-from .errors import CheckpointError, NonFiniteError
+from .errors import CheckpointError, ConfigError, NonFiniteError
 from .fileio import write_text_atomic
 from .metrics import VISITS_FILE, Coverage, EpisodeTracker, RunLogger, VisitCounts
 
@@ -188,7 +188,15 @@ class Trainer:
         self.episodes = EpisodeTracker(cfg.num_envs)
         self.coverage = Coverage(getattr(self.env, "position_cell_px", 1.0), getattr(self.env, "has_rooms", None))
         self.visits = VisitCounts.for_env(self.env)
-        self.rollout = Rollout.allocate(cfg.num_steps, cfg.num_envs, self.with_rgb, self.device)
+        # The oracle control reads where the agent truly is; only SpriteMaze and the RAM backend know.
+        if self.bonus.uses_positions and not hasattr(self.env, "frame_positions"):
+            raise ConfigError(
+                f"--bonus {cfg.bonus} reads the agent's position, which this environment does not report: "
+                "train on SpriteMaze, or an ALE game with --env-backend ram"
+            )
+        self.rollout = Rollout.allocate(
+            cfg.num_steps, cfg.num_envs, self.with_rgb, self.device, with_positions=self.bonus.uses_positions
+        )
         self.iteration = 0
         self.global_step = 0
         self.stats_initialised = False
@@ -283,20 +291,25 @@ class Trainer:
             if self.with_rgb
             else None
         )
+        positions = torch.empty((block, cfg.num_envs, 2), device=self.device) if self.bonus.uses_positions else None
         filled = 0
         obs = None
         for step in self._progress(range(steps), "obs-norm init (random agent)", unit="step", unit_scale=cfg.num_envs):
-            obs, reward, terminated, truncated, _ = self.env.step(rng.integers(0, self.num_actions, cfg.num_envs))
+            obs, reward, terminated, truncated, info = self.env.step(rng.integers(0, self.num_actions, cfg.num_envs))
             self.episodes.step(reward, np.logical_or(terminated, truncated))
             frames[filled] = self._to_device(obs[:, -1:])
             if rgb is not None:
                 rgb[filled] = self._rgb()
+            if positions is not None:
+                positions[filled] = self._to_device(self.env.frame_positions(info["position"]))
             filled += 1
             if stop is not None and stop.signal is not None:
                 return  # a signal: the phase is abandoned; a resumed run repeats it from the start
             if filled == block or step == steps - 1:
                 self.bonus.init_stats(
-                    frames[:filled].flatten(0, 1), None if rgb is None else rgb[:filled].flatten(0, 1)
+                    frames[:filled].flatten(0, 1),
+                    None if rgb is None else rgb[:filled].flatten(0, 1),
+                    positions=None if positions is None else positions[:filled].flatten(0, 1),
                 )
                 filled = 0
         self.episodes.forget_finished()
@@ -329,6 +342,8 @@ class Trainer:
                 raise NonFiniteError(f"{exc} at step {self.global_step} (update {self.iteration})") from None
             next_obs, reward, terminated, truncated, info = self.env.step(action.cpu().numpy())
             done = np.logical_or(terminated, truncated)
+            if ro.positions is not None:  # of s_{t+1}: after an episode end, the next episode's first state
+                ro.positions[t] = self._to_device(self.env.frame_positions(info["position"]))
             self.coverage.update(info)
             self.visits.update(info, done)
             ro.actions[t], ro.logprobs[t] = action, logprob

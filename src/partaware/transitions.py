@@ -16,11 +16,26 @@ import numpy as np
 import torch
 
 from .agent.precision import resolve_precision
+from .bonus.attention import FRAME_PX as FRAME
+from .bonus.attention import MAP_SIDE as GRID
+from .bonus.attention import code_cell, oracle_code
 from .config import TrainConfig, resolve
 
-#: side of the code grid (the IDM's 7x7 map) over the 84x84 frame
-GRID = 7
-FRAME = 84
+# FRAME, GRID, code_cell and oracle_code are the bonus layer's (the oracle-rnd bonus uses them too);
+# the studies take them from here with the data they describe.
+__all__ = [
+    "FRAME",
+    "GRID",
+    "MAZE_SPLIT_X",
+    "Split",
+    "Transitions",
+    "code_cell",
+    "collect_atari",
+    "collect_maze",
+    "oracle_code",
+    "split_by_position",
+    "study_config",
+]
 
 
 @dataclass
@@ -44,19 +59,6 @@ class Transitions:
     @staticmethod
     def cat(parts: list[Transitions]) -> Transitions:
         return Transitions(**{k: torch.cat([getattr(p, k) for p in parts]) for k in parts[0].__dict__})
-
-
-def code_cell(position: torch.Tensor) -> torch.Tensor:
-    """(B, 2) (y, x) frame pixels -> (B,) flat index of the 7x7 code cell holding that point."""
-    rc = (position.clamp(0, FRAME - 1e-3) * GRID / FRAME).long()
-    return rc[:, 0] * GRID + rc[:, 1]
-
-
-def oracle_code(position: torch.Tensor) -> torch.Tensor:
-    """The upper-bound control: z with a single 1 at the agent's true cell, (B, 1, 7, 7) float."""
-    z = torch.zeros(position.shape[0], GRID * GRID)
-    z[torch.arange(position.shape[0]), code_cell(position)] = 1.0
-    return z.view(-1, 1, GRID, GRID)
 
 
 def _idm_view(stack: np.ndarray, rgb: np.ndarray | None) -> np.ndarray:
@@ -103,7 +105,6 @@ def collect_maze(
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
     with_rgb = idm_input == "rgb160"
-    centre = np.array([env.cell_bounds(r, 0)[0] for r in range(maze_size)], dtype=np.float32) + env.cell_px / 2
     parts: list[Transitions] = []
     collected = 0
     while collected < num:
@@ -117,8 +118,7 @@ def collect_maze(
             actions = rng.integers(0, env.num_actions, num_envs)
             obs, _, terminated, truncated, info = env.step(actions)
             next_view = _idm_view(obs, env.rgb() if with_rgb else None)
-            cell = info["position"]  # (row, col) maze cell -> the sprite's centre pixel
-            position = np.stack([centre[cell[:, 0]], centre[cell[:, 1]]], 1)
+            position = env.frame_positions(info["position"])  # (row, col) maze cell -> its centre pixel
             parts.append(
                 _kept(
                     obs, view, next_view, actions, terminated | truncated, position, np.zeros(num_envs, dtype=np.int64)

@@ -15,7 +15,7 @@ class Rollout:
     reference RND; ``dones`` says where).
 
     Shapes: obs (T+1, N, 4, 84, 84) uint8; rgb (T+1, N, 3, 160, 160) uint8 or None; actions (T, N)
-    int64; the rest (T, N) float32.
+    int64; positions (T, N, 2) float32 or None; the rest (T, N) float32.
     """
 
     obs: torch.Tensor
@@ -27,6 +27,9 @@ class Rollout:
     ext_values: torch.Tensor
     int_values: torch.Tensor
     int_rewards: torch.Tensor  # scaled bonus, filled after the rollout
+    #: the agent's centre (y, x) in 84x84 frame pixels in s_{t+1}, from the env; only for a bonus that
+    #: reads it (``Bonus.uses_positions``: the oracle control), else None
+    positions: torch.Tensor | None = None
 
     @property
     def num_steps(self) -> int:
@@ -42,7 +45,9 @@ class Rollout:
         return self.obs[1:, :, -1:]
 
     @classmethod
-    def allocate(cls, num_steps: int, num_envs: int, with_rgb: bool, device: torch.device) -> Rollout:
+    def allocate(
+        cls, num_steps: int, num_envs: int, with_rgb: bool, device: torch.device, with_positions: bool = False
+    ) -> Rollout:
         def zeros(*shape: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
             return torch.zeros(shape, dtype=dtype, device=device)
 
@@ -57,6 +62,7 @@ class Rollout:
             ext_values=zeros(T, N),
             int_values=zeros(T, N),
             int_rewards=zeros(T, N),
+            positions=zeros(T, N, 2) if with_positions else None,
         )
 
 

@@ -26,6 +26,10 @@ from ..agent.networks import as_conv_input
 from ..agent.precision import compute_region
 
 IDM_INPUTS = ("rgb160", "gray84")
+#: side of the attention map m (and of the code z) over the frame: 7 x 7 cells
+MAP_SIDE = 7
+#: side of the gray frame RND sees, in pixels (each code cell covers 12 x 12 of them)
+FRAME_PX = 84
 
 _INPUT_SHAPES: dict[str, tuple[int, int, int]] = {
     "rgb160": (3, 160, 160),
@@ -91,7 +95,7 @@ class AttentionIDM(nn.Module):
         self.input_kind = input_kind
         self.channels = channels
         self.input_shape: tuple[int, int, int] = _INPUT_SHAPES[input_kind]
-        self.map_size: tuple[int, int] = (7, 7)
+        self.map_size: tuple[int, int] = (MAP_SIDE, MAP_SIDE)
         self.num_cells: int = 49
         self.channels_last = False  # set by networks.use_channels_last: NHWC convs are faster on CPU
         #: compute precision of h_e and h_cls (agent.precision); h_a, hence m, alpha and z, stays float32
@@ -245,3 +249,18 @@ def code_change_fraction(old: torch.Tensor, new: torch.Tensor) -> float:
     if old.numel() == 0:
         return 0.0
     return (old.detach() != new.detach()).sum().item() / old.numel()
+
+
+def code_cell(position: torch.Tensor) -> torch.Tensor:
+    """(B, 2) agent centres (y, x) in 84x84 frame pixels -> (B,) flat index of the 7x7 code cell
+    holding each point."""
+    rc = (position.clamp(0, FRAME_PX - 1e-3) * MAP_SIDE / FRAME_PX).long()
+    return rc[:, 0] * MAP_SIDE + rc[:, 1]
+
+
+def oracle_code(position: torch.Tensor) -> torch.Tensor:
+    """The upper-bound control: the code z (n=1) of an IDM whose attention were perfect, a single 1 at
+    the cell of the agent's true position. (B, 2) frame pixels -> (B, 1, 7, 7) float, on their device."""
+    z = torch.zeros(position.shape[0], MAP_SIDE * MAP_SIDE, device=position.device)
+    z[torch.arange(position.shape[0], device=position.device), code_cell(position)] = 1.0
+    return z.view(-1, 1, MAP_SIDE, MAP_SIDE)

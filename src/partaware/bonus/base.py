@@ -37,13 +37,21 @@ class Bonus(ABC):
     #: whether the random-agent phase should feed :meth:`init_stats` (False: skip the phase)
     needs_input_stats: bool = True
 
+    #: whether the bonus reads the agent's true position (the oracle control): the trainer then fills
+    #: ``rollout.positions`` and passes ``positions`` to :meth:`init_stats`, and refuses an env that
+    #: cannot report them
+    uses_positions: bool = False
+
     @classmethod
     def uses_rgb(cls, cfg: TrainConfig) -> bool:
         """Whether this bonus, so configured, reads ``rollout.rgb`` (the env must then provide RGB)."""
         return False
 
-    def init_stats(self, next_frames: torch.Tensor, rgb: torch.Tensor | None) -> None:
-        """Random-agent phase: fold frames (B,1,84,84) uint8 (and RGB (B,3,160,160)) into statistics."""
+    def init_stats(
+        self, next_frames: torch.Tensor, rgb: torch.Tensor | None, positions: torch.Tensor | None = None
+    ) -> None:
+        """Random-agent phase: fold frames (B,1,84,84) uint8 (and RGB (B,3,160,160); the agent's
+        positions (B, 2) for a bonus that :attr:`uses_positions`) into statistics."""
 
     @abstractmethod
     def score(self, rollout: Rollout) -> torch.Tensor:

@@ -32,7 +32,7 @@ from ..agent.optim import guarded_step
 from ..agent.storage import Rollout
 from ..config import TrainConfig
 from ..errors import CheckpointError, ConfigError
-from .attention import AttentionIDM, code_change_fraction, soft_code, top_n_code
+from .attention import MAP_SIDE, AttentionIDM, code_change_fraction, soft_code, top_n_code
 from .base import register
 from .pretrained import load_pretrained_idm
 from .rnd import RNDBonus
@@ -68,49 +68,30 @@ class IDMInputs:
         return self.frames(rollout)[:-1].flatten(0, 1)[index]
 
 
-class _IDMBonus(RNDBonus):
-    """RND with an extra input derived from the attention IDM of s_{t+1}."""
-
-    #: whether the IDM is trained during the run (False for fixed-feature-rnd)
-    train_idm = True
-
-    @classmethod
-    def uses_rgb(cls, cfg: TrainConfig) -> bool:
-        return cfg.idm_input == "rgb160"
+class ExtraInputRND(RNDBonus):
+    """RND whose target and predictor also see an extra input per state: a map over the 7x7 grid (a
+    code z, the soft map alpha, the oracle's true cell) or the IDM features f. Subclasses say where
+    the input comes from (:meth:`prepare` fills :attr:`codes` for a rollout); this class fuses it
+    with the frame and keeps its running statistics."""
 
     def __init__(self, cfg: TrainConfig, num_actions: int, device: torch.device):
-        self.idm = use_channels_last(AttentionIDM(num_actions, cfg.idm_input).to(device), cfg.channels_last)
         self.extra_shape = self.code_shape(cfg)
         if self.fusion(cfg) == "channel":
             self.extra_channels, self.extra_features = 1, 0
         else:
             self.extra_channels, self.extra_features = 0, int(torch.Size(self.extra_shape).numel())
         super().__init__(cfg, num_actions, device)
-        self.idm_inputs = IDMInputs(cfg.idm_input)
-        self.idm_optimizer = torch.optim.Adam(self.idm.parameters(), lr=cfg.idm_lr)
         self.code_norm = ObsNormalizer(self.extra_shape, clip=cfg.obs_clip, device=device)
-        self.codes: torch.Tensor | None = None  # (T*N, *extra_shape), z_{t+1} as the bonus saw it
-        self.held_out: torch.Tensor | None = None
-        self._held_before: dict[str, torch.Tensor] = {}
+        self.codes: torch.Tensor | None = None  # (T*N, *extra_shape), the input as the bonus saw it
 
     # -- what the subclasses choose -----------------------------------------------------------
     def code_shape(self, cfg: TrainConfig) -> tuple[int, ...]:
-        return (1, *self.idm.map_size)
+        return (1, MAP_SIDE, MAP_SIDE)
 
     def fusion(self, cfg: TrainConfig) -> str:
         return cfg.code_fusion
 
-    def make_code(self, idm_obs: torch.Tensor) -> torch.Tensor:
-        """IDM view of s_{t+1} (B, C, H, W) uint8 -> the extra input (B, *extra_shape), unnormalised."""
-        raise NotImplementedError
-
     # -- inputs --------------------------------------------------------------------------------
-    @torch.no_grad()
-    def compute_codes(self, idm_obs: torch.Tensor) -> torch.Tensor:
-        chunk = pass_size(self.device, *IDM_CHUNK[self.cfg.idm_input])
-        out = [self.make_code(part) for part in idm_obs.split(chunk)]
-        return torch.cat(out) if out else torch.empty(0, *self.extra_shape, device=self.device)
-
     def inputs(self, rollout: Rollout, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         return self.net_input(rollout.next_frames.flatten(0, 1)[index], self.codes[index])
 
@@ -126,7 +107,96 @@ class _IDMBonus(RNDBonus):
             return x, None
         return frame, code.flatten(1)
 
-    def init_stats(self, next_frames: torch.Tensor, rgb: torch.Tensor | None) -> None:
+    def observe(self, rollout: Rollout) -> None:
+        # After scoring, like the frame statistics: the code's statistics absorb the codes the bonus saw.
+        super().observe(rollout)
+        self.code_norm.update(self.codes)
+
+    # -- frames outside a rollout ------------------------------------------------------------------
+    def observe_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any) -> None:
+        super().observe_frames(frames)
+        self.code_norm.update(self._need_extra(extra))
+
+    def score_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any) -> torch.Tensor:
+        return super().score_frames(frames, self._need_extra(extra))
+
+    def train_frames(
+        self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any
+    ) -> dict[str, float]:
+        return super().train_frames(frames, self._need_extra(extra))
+
+    def _need_extra(self, extra: torch.Tensor | None) -> torch.Tensor:
+        if extra is None:
+            raise ValueError(f"bonus {self.name} needs its extra input: pass extra_input(idm_frames)")
+        return extra
+
+    # -- diagnostics ---------------------------------------------------------------------------
+    @torch.no_grad()
+    def diagnostics(self, rollout: Rollout) -> dict[str, float]:
+        return {"code/target_share": self.target_share(rollout)}
+
+    @torch.no_grad()
+    def target_share(self, rollout: Rollout, samples: int = 256) -> float:
+        """Share of the target's output due to the extra input: with d_x = |T(x,c) - T(0,c)| and
+        d_c = |T(x,c) - T(x,0)| (0 = the whitened mean input), the mean of d_c / (d_x + d_c)."""
+        index = torch.arange(min(samples, rollout.num_steps * rollout.num_envs), device=self.device)
+        x, extra = self.inputs(rollout, index)
+        full = self.target(x, extra)
+        if self.extra_channels:
+            no_code = self.target(torch.cat([x[:, :1], torch.zeros_like(x[:, 1:])], 1), None)
+            no_frame = self.target(torch.cat([torch.zeros_like(x[:, :1]), x[:, 1:]], 1), None)
+        else:
+            no_code = self.target(x, torch.zeros_like(extra))
+            no_frame = self.target(torch.zeros_like(x), extra)
+        d_c = (full - no_code).norm(dim=1)
+        d_x = (full - no_frame).norm(dim=1)
+        return (d_c / (d_c + d_x).clamp_min(1e-12)).mean().item()
+
+    # -- checkpoint ----------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {**super().state_dict(), "code_norm": self.code_norm.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        self.code_norm.load_state_dict(state["code_norm"])
+
+
+class _IDMBonus(ExtraInputRND):
+    """RND with an extra input derived from the attention IDM of s_{t+1}."""
+
+    #: whether the IDM is trained during the run (False for fixed-feature-rnd)
+    train_idm = True
+
+    @classmethod
+    def uses_rgb(cls, cfg: TrainConfig) -> bool:
+        return cfg.idm_input == "rgb160"
+
+    def __init__(self, cfg: TrainConfig, num_actions: int, device: torch.device):
+        self.idm = use_channels_last(AttentionIDM(num_actions, cfg.idm_input).to(device), cfg.channels_last)
+        super().__init__(cfg, num_actions, device)
+        self.idm_inputs = IDMInputs(cfg.idm_input)
+        self.idm_optimizer = torch.optim.Adam(self.idm.parameters(), lr=cfg.idm_lr)
+        self.held_out: torch.Tensor | None = None
+        self._held_before: dict[str, torch.Tensor] = {}
+
+    # -- what the subclasses choose -----------------------------------------------------------
+    def code_shape(self, cfg: TrainConfig) -> tuple[int, ...]:
+        return (1, *self.idm.map_size)
+
+    def make_code(self, idm_obs: torch.Tensor) -> torch.Tensor:
+        """IDM view of s_{t+1} (B, C, H, W) uint8 -> the extra input (B, *extra_shape), unnormalised."""
+        raise NotImplementedError
+
+    # -- inputs --------------------------------------------------------------------------------
+    @torch.no_grad()
+    def compute_codes(self, idm_obs: torch.Tensor) -> torch.Tensor:
+        chunk = pass_size(self.device, *IDM_CHUNK[self.cfg.idm_input])
+        out = [self.make_code(part) for part in idm_obs.split(chunk)]
+        return torch.cat(out) if out else torch.empty(0, *self.extra_shape, device=self.device)
+
+    def init_stats(
+        self, next_frames: torch.Tensor, rgb: torch.Tensor | None, positions: torch.Tensor | None = None
+    ) -> None:
         super().init_stats(next_frames, rgb)
         idm_obs = rgb if self.cfg.idm_input == "rgb160" else next_frames
         self.code_norm.update(self.compute_codes(idm_obs))
@@ -140,11 +210,6 @@ class _IDMBonus(RNDBonus):
             pick = torch.randperm(T * N, device=self.device)[:HELD_OUT]
             self.held_out = self.idm_inputs.next_states(rollout, pick).clone()
         self._held_before = self._held_out_views()
-
-    def observe(self, rollout: Rollout) -> None:
-        # After scoring, like the frame statistics: the code's statistics absorb the codes the bonus saw.
-        super().observe(rollout)
-        self.code_norm.update(self.codes)
 
     # -- training ------------------------------------------------------------------------------
     def update(self, rollout: Rollout, index: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -169,23 +234,6 @@ class _IDMBonus(RNDBonus):
     # -- frames outside a rollout ------------------------------------------------------------------
     def extra_input(self, idm_frames: torch.Tensor) -> torch.Tensor:
         return self.compute_codes(idm_frames)
-
-    def observe_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any) -> None:
-        super().observe_frames(frames)
-        self.code_norm.update(self._need_extra(extra))
-
-    def score_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any) -> torch.Tensor:
-        return super().score_frames(frames, self._need_extra(extra))
-
-    def train_frames(
-        self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any
-    ) -> dict[str, float]:
-        return super().train_frames(frames, self._need_extra(extra))
-
-    def _need_extra(self, extra: torch.Tensor | None) -> torch.Tensor:
-        if extra is None:
-            raise ValueError(f"bonus {self.name} needs its extra input: pass extra_input(idm_frames)")
-        return extra
 
     def idm_step(self, rollout: Rollout, index: torch.Tensor) -> dict[str, torch.Tensor]:
         """One Adam step of the IDM on the transitions ``index`` (flat t*N+n, none crossing an episode
@@ -227,26 +275,9 @@ class _IDMBonus(RNDBonus):
             "code/alpha_change": ((after["alpha"] - before["alpha"]).abs().sum() / before["alpha"].abs().sum()).item(),
             "code/f_change": ((after["f"] - before["f"]).abs().sum() / before["f"].abs().sum().clamp_min(1e-12)).item(),
             "code/ones_per_map": after["z"].flatten(1).sum(1).mean().item(),
-            "code/target_share": self.target_share(rollout),
+            **super().diagnostics(rollout),
         }
         return out
-
-    @torch.no_grad()
-    def target_share(self, rollout: Rollout, samples: int = 256) -> float:
-        """Share of the target's output due to the extra input: with d_x = |T(x,c) - T(0,c)| and
-        d_c = |T(x,c) - T(x,0)| (0 = the whitened mean input), the mean of d_c / (d_x + d_c)."""
-        index = torch.arange(min(samples, rollout.num_steps * rollout.num_envs), device=self.device)
-        x, extra = self.inputs(rollout, index)
-        full = self.target(x, extra)
-        if self.extra_channels:
-            no_code = self.target(torch.cat([x[:, :1], torch.zeros_like(x[:, 1:])], 1), None)
-            no_frame = self.target(torch.cat([torch.zeros_like(x[:, :1]), x[:, 1:]], 1), None)
-        else:
-            no_code = self.target(x, torch.zeros_like(extra))
-            no_frame = self.target(torch.zeros_like(x), extra)
-        d_c = (full - no_code).norm(dim=1)
-        d_x = (full - no_frame).norm(dim=1)
-        return (d_c / (d_c + d_x).clamp_min(1e-12)).mean().item()
 
     # -- checkpoint ----------------------------------------------------------------------------
     def modules(self) -> dict[str, torch.nn.Module]:
@@ -257,7 +288,6 @@ class _IDMBonus(RNDBonus):
             **super().state_dict(),
             "idm": self.idm.state_dict(),
             "idm_optimizer": self.idm_optimizer.state_dict(),
-            "code_norm": self.code_norm.state_dict(),
             "held_out": self.held_out,
         }
 
@@ -265,7 +295,6 @@ class _IDMBonus(RNDBonus):
         super().load_state_dict(state)
         self.idm.load_state_dict(state["idm"])
         self.idm_optimizer.load_state_dict(state["idm_optimizer"])
-        self.code_norm.load_state_dict(state["code_norm"])
         self.held_out = None if state["held_out"] is None else state["held_out"].to(self.device)
 
 
@@ -333,7 +362,9 @@ class FixedFeatureRNDBonus(FeatureRNDBonus):
                 f"--fixed-encoder {self.cfg.fixed_encoder}: no such file, and no checkpoint holds the encoder yet"
             )
 
-    def init_stats(self, next_frames: torch.Tensor, rgb: torch.Tensor | None) -> None:
+    def init_stats(
+        self, next_frames: torch.Tensor, rgb: torch.Tensor | None, positions: torch.Tensor | None = None
+    ) -> None:
         self._require_encoder()
         super().init_stats(next_frames, rgb)
 

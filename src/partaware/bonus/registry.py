@@ -12,7 +12,7 @@ import torch
 from ..agent.precision import resolve_precision, use_precision
 from ..config import TrainConfig
 from ..errors import ConfigError
-from . import icm, part_rnd, rnd  # noqa: F401  (registers the built-in bonuses)
+from . import icm, oracle, part_rnd, rnd  # noqa: F401  (registers the built-in bonuses)
 from .base import REGISTRY, Bonus, register
 
 __all__ = ["register", "available", "bonus_class", "needs_rgb", "make_bonus"]

@@ -107,7 +107,9 @@ class RNDBonus(Bonus):
         the newest of each stack, lines 491-494; the predictor then trains with the updated ones)."""
         self.obs_norm.update(rollout.obs[:-1, :, -1:].flatten(0, 1))
 
-    def init_stats(self, next_frames: torch.Tensor, rgb: torch.Tensor | None) -> None:
+    def init_stats(
+        self, next_frames: torch.Tensor, rgb: torch.Tensor | None, positions: torch.Tensor | None = None
+    ) -> None:
         self.obs_norm.update(next_frames)
 
     # -- bonus ---------------------------------------------------------------------------------

@@ -277,6 +277,10 @@ class RamAtariVecEnv:
         }
         return obs, reward, terminated, truncated, info
 
+    def frame_positions(self, position: np.ndarray) -> np.ndarray:
+        """``info["position"]`` -> float32 (N, 2) (y, x) in 84x84 frame pixels: it already is."""
+        return np.asarray(position, dtype=np.float32)
+
     def rgb(self) -> np.ndarray:
         """The newest frame as uint8 (N, 3, 160, 160) RGB (OpenCV area resize of the pooled frame)."""
         if not self.provides_rgb:

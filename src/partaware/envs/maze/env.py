@@ -163,6 +163,11 @@ class SpriteMazeVecEnv:
         """Pixel box ``(y0, y1, x0, x1)`` (half-open) of a cell in the 84x84 picture."""
         return self.renderer.cell_bounds(row, col)
 
+    def frame_positions(self, position: np.ndarray) -> np.ndarray:
+        """``info["position"]`` (N, 2) (row, col) cells -> float32 (N, 2) (y, x) of the cells' centres
+        in 84x84 frame pixels, where the sprite is drawn (the positions the oracle code reads)."""
+        return (self.margin_px + np.asarray(position) * self.cell_px + self.cell_px / 2).astype(np.float32)
+
     def shortest_path_actions(
         self, start: tuple[int, int] | None = None, goal: tuple[int, int] | None = None
     ) -> list[int]:

@@ -1,0 +1,41 @@
+"""``oracle-rnd``: the upper-bound control of the paper's method, for RL.
+
+Eq. 14 with a code that is always right: z*_{t+1} has a single 1 at the 7x7 cell that holds the agent's
+true position in s_{t+1} (from the environment, not from an IDM), fused with the frame exactly as
+part-rnd n=1 fuses its learned z (``--code-fusion``). The paper has no such row; it is ours, to tell
+"the code cannot help here" from "the IDM has not found the agent yet". The novelty and stability
+studies have the same control (their ``oracle`` row).
+
+Only an environment that knows where the agent is can train it: SpriteMaze, or an ALE game read
+through ``--env-backend ram`` (the trainer refuses any other).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ..agent.storage import Rollout
+from .attention import oracle_code
+from .base import register
+from .part_rnd import ExtraInputRND
+
+
+@register("oracle-rnd")
+class OracleRNDBonus(ExtraInputRND):
+    """RND on (s_{t+1}, z*_{t+1}), z* the one-hot code of the agent's true cell."""
+
+    uses_positions = True
+
+    def init_stats(
+        self, next_frames: torch.Tensor, rgb: torch.Tensor | None, positions: torch.Tensor | None = None
+    ) -> None:
+        super().init_stats(next_frames, rgb)
+        self.code_norm.update(oracle_code(self._need_positions(positions)))
+
+    def prepare(self, rollout: Rollout) -> None:
+        self.codes = oracle_code(self._need_positions(rollout.positions).flatten(0, 1))
+
+    def _need_positions(self, positions: torch.Tensor | None) -> torch.Tensor:
+        if positions is None:
+            raise ValueError("oracle-rnd needs the agent's positions (rollout.positions, init_stats(positions=))")
+        return positions
