@@ -91,6 +91,32 @@ def test_summarise_first_goal_never_reached_mean_and_ci(tmp_path):
     assert (tmp_path / "f.png").stat().st_size > 10_000
 
 
+def test_summarise_reports_the_idm_drift_logged_during_rl(tmp_path):
+    """The median over updates of code/*_change per run, z also per 1 of the code (flips / n), then over seeds."""
+    out = tmp_path / "cmp"
+    for seed, zs in ((1, [0.02, 0.04, 0.06]), (2, [0.04, 0.04, 0.10])):
+        d = out / f"part-rnd-s{seed}"
+        d.mkdir(parents=True)
+        (d / "config.json").write_text(
+            json.dumps({"game": "SpriteMaze", "bonus": "part-rnd", "seed": seed, "code_n": 2})
+        )
+        rows = [
+            {"global_step": 100 * (i + 1), "coverage/cells": i, "code/z_change": z, "code/alpha_change": 0.1 * seed}
+            for i, z in enumerate(zs)
+        ]
+        (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    _write_run(out, "rnd", 1, [3, 5, 8], [])
+    s = compare.summarise(out)
+    drift = s["bonuses"]["part-rnd"]["code_drift"]
+    assert drift["z"]["mean"] == pytest.approx(0.04)  # medians 0.04 and 0.04
+    assert drift["z_rel_l1"]["mean"] == pytest.approx(0.04 * 49 / 2)
+    assert drift["alpha"]["mean"] == pytest.approx(0.15) and drift["f"]["n"] == 0
+    assert "code_drift" not in s["bonuses"]["rnd"]
+    md = compare.summary_markdown(s)
+    assert "| part-rnd | 0.0400 [0.0400, 0.0400] | 0.9800 [" in md and "| n/a |" in md
+    assert "| rnd | " not in md.split("## How much")[1]
+
+
 def test_mean_ci_edge_cases():
     assert compare.mean_ci([3.0]) == {"n": 1, "mean": 3.0, "ci95": None}
     assert compare.mean_ci([]) == {"n": 0, "mean": None, "ci95": None}

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import stats
-from ..config import BONUS_CHOICES, TrainConfig, resolve, validate
+from ..config import ATTENTION_CELLS, BONUS_CHOICES, TrainConfig, resolve, validate
 from ..errors import ConfigError
 from ..fileio import save_figure_atomic, write_text_atomic
 from ..metrics import read_jsonl
@@ -48,6 +48,8 @@ COMPARE_FILE = "compare.json"
 SUMMARY_JSON = "summary.json"
 SUMMARY_MD = "summary.md"
 FIGURE = "compare.png"
+#: the IDM outputs whose per-update change an IDM bonus logs (``code/<view>_change``)
+DRIFT_VIEWS = ("z", "alpha", "f")
 LOG_DIR = sweep.LOG_DIR
 #: flags of ``train`` that the comparison sets itself (per run) and so may not come in through --train-arg
 _OWN_FLAGS = {
@@ -223,6 +225,15 @@ def _read_run(run_dir: Path, budget: int | None) -> dict[str, Any] | None:
             continue
         if ret > 0 and (first_goal is None or step < first_goal):
             first_goal = int(step)
+    # How much the IDM's outputs of the same 256 held-out frames moved over each update's IDM steps
+    # (part_rnd._IDMBonus.diagnostics): the median over the run's updates, per output.
+    drift = {}
+    for view in DRIFT_VIEWS:
+        values = [r[f"code/{view}_change"] for r in rows if isinstance(r.get(f"code/{view}_change"), (int, float))]
+        if values:
+            drift[view] = float(statistics.median(values))
+    if "z" in drift:  # as relative L1 too (flips per 1 of the old code), comparable with alpha's and f's
+        drift["z_rel_l1"] = drift["z"] * ATTENTION_CELLS / max(1, int(cfg.get("code_n") or 1))
     return {
         "dir": str(run_dir),
         "bonus": cfg.get("bonus"),
@@ -235,6 +246,7 @@ def _read_run(run_dir: Path, budget: int | None) -> dict[str, Any] | None:
         "final_rooms": rooms[-1] if rooms else None,
         "first_goal_step": first_goal,
         "final_return_mean_100": rows[-1].get("return_mean_100"),
+        "code_drift": drift or None,
     }
 
 
@@ -305,6 +317,11 @@ def summarise(
             },
             "final_return_mean_100": mean_ci(returns),
         }
+        drifts = [r["code_drift"] for r in rs if r["code_drift"]]
+        if drifts:
+            per_bonus[bonus]["code_drift"] = {
+                key: mean_ci([d.get(key) for d in drifts]) for key in (*DRIFT_VIEWS, "z_rel_l1")
+            }
     game = games[0] if len(games) == 1 else (games or saved.get("game", "?"))
     return {"game": game, "total_steps": budget, "out": str(out), "bonuses": per_bonus, "runs": found}
 
@@ -357,7 +374,35 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         "their last 100 episodes.",
         "",
     ]
+    drifting = {bonus: b["code_drift"] for bonus, b in summary["bonuses"].items() if b.get("code_drift")}
+    if drifting:
+        lines += [
+            "## How much the IDM's outputs moved per update, during RL",
+            "",
+            "| bonus | z: share of the 49 cells flipped | z: relative L1 | alpha: relative L1 | f: relative L1 |",
+            "|---|---|---|---|---|",
+        ]
+        for bonus, d in drifting.items():
+            cols = [_mean_ci_text(d[key], 4) for key in ("z", "z_rel_l1", "alpha", "f")]
+            lines.append(f"| {bonus} | {' | '.join(cols)} |")
+        lines += [
+            "",
+            "- Every run with an attention IDM logs, per update, how much z (top-n of m, at the run's n), alpha "
+            "and f of the same 256 held-out frames changed over that update's IDM steps (`code/*_change` in "
+            "metrics.jsonl). Per run the median over its updates; mean [95% CI] over seeds.",
+            "- z's relative L1 is the number of flipped cells per 1 of the old code (flips / n); alpha and f: "
+            "sum |new - old| / sum |old|.",
+            "",
+        ]
     return "\n".join(lines)
+
+
+def _mean_ci_text(m: dict[str, Any], digits: int) -> str:
+    if m["mean"] is None:
+        return "n/a"
+    if m["ci95"] is None:
+        return f"{m['mean']:.{digits}f} [n=1]"
+    return f"{m['mean']:.{digits}f} [{m['ci95'][0]:.{digits}f}, {m['ci95'][1]:.{digits}f}]"
 
 
 def plot(summary: dict[str, Any], path: Path | str) -> Path:
