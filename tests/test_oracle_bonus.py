@@ -34,28 +34,11 @@ def test_maze_frame_positions_are_the_sprites_centre():
                 assert code_cell(torch.from_numpy(px[i : i + 1])).item() in cells.tolist()
 
 
-def test_the_trainer_feeds_the_bonus_the_true_positions(tmp_path):
+def test_the_trainer_feeds_the_bonus_the_true_positions(tiny_cfg):
     """The rollout's positions are those of s_{t+1} (the next episode's start after an end), and the
     code the predictor trains on is the oracle code of exactly those."""
-    from partaware.config import TrainConfig, resolve
-
-    cfg = resolve(
-        TrainConfig(
-            game="SpriteMaze",
-            bonus="oracle-rnd",
-            maze_size=7,
-            max_episode_steps=20,  # episodes end inside the rollout, so resets are checked too
-            num_envs=4,
-            num_steps=32,
-            num_minibatches=2,
-            update_epochs=1,
-            total_steps=4 * 32 * 2,
-            obs_norm_init_iters=1,
-            run_dir=str(tmp_path / "run"),
-            progress=False,
-            seed=2,
-        )
-    )
+    # episodes of 20 steps end inside the 32-step rollout, so the positions after resets are checked too
+    cfg = tiny_cfg(game="SpriteMaze", bonus="oracle-rnd", max_episode_steps=20, num_steps=32, seed=2)
     validate(cfg)
     trainer = Trainer(cfg)
     steps = []
@@ -116,33 +99,19 @@ def test_oracle_needs_an_env_that_knows_the_position(tiny_cfg, fake_env_cls):
         Trainer(cfg, env=fake_env_cls(cfg.num_envs))  # the fake env reports no positions
 
 
-def test_oracle_run_resumes_exactly(tmp_path):
+def test_oracle_run_resumes_exactly(tiny_cfg, tmp_path):
     """A resumed oracle-rnd run continues as if never stopped (its code statistics are checkpointed)."""
-    from partaware.config import TrainConfig, resolve
 
-    def cfg(run, total):
-        return resolve(
-            TrainConfig(
-                game="SpriteMaze",
-                bonus="oracle-rnd",
-                num_envs=2,
-                num_steps=16,
-                num_minibatches=2,
-                update_epochs=1,
-                total_steps=total,
-                obs_norm_init_iters=1,
-                run_dir=str(tmp_path / run),
-                progress=False,
-                checkpoint_every=1,
-                seed=4,
-            )
+    def cfg(run, rollouts):
+        return tiny_cfg(
+            game="SpriteMaze", bonus="oracle-rnd", total_steps=4 * 16 * rollouts, run_dir=str(tmp_path / run)
         )
 
-    whole = Trainer(cfg("whole", 2 * 16 * 4))
+    whole = Trainer(cfg("whole", 4))
     whole.train()
-    first = Trainer(cfg("split", 2 * 16 * 2))
+    first = Trainer(cfg("split", 2))
     first.train()
-    second = Trainer(cfg("split", 2 * 16 * 4), resume=True)
+    second = Trainer(cfg("split", 4), resume=True)
     second.train()
     for a, b in zip(whole.bonus.predictor.parameters(), second.bonus.predictor.parameters()):
         torch.testing.assert_close(a, b)
