@@ -110,10 +110,14 @@ def test_summarise_reports_the_idm_drift_logged_during_rl(tmp_path):
     drift = s["bonuses"]["part-rnd"]["code_drift"]
     assert drift["z"]["mean"] == pytest.approx(0.04)  # medians 0.04 and 0.04
     assert drift["z_rel_l1"]["mean"] == pytest.approx(0.04 * 49 / 2)
-    assert drift["alpha"]["mean"] == pytest.approx(0.15) and drift["f"]["n"] == 0
+    # halves of 3 updates: the first two, then the last one
+    assert drift["z_rel_l1_first_half"]["mean"] == pytest.approx((0.03 + 0.04) / 2 * 49 / 2)
+    assert drift["z_rel_l1_second_half"]["mean"] == pytest.approx((0.06 + 0.10) / 2 * 49 / 2)
+    assert drift["alpha"]["mean"] == pytest.approx(0.15) and "f" not in drift
     assert "code_drift" not in s["bonuses"]["rnd"]
     md = compare.summary_markdown(s)
-    assert "| part-rnd | 0.0400 [0.0400, 0.0400] | 0.9800 [" in md and "| n/a |" in md
+    assert "| part-rnd | 0.857 [" in md and "| 1.960 [" in md and "| 0.150 [" in md
+    assert md.split("## How much")[1].count("| n/a") == 2  # f: never logged
     assert "| rnd | " not in md.split("## How much")[1]
 
 

@@ -226,14 +226,22 @@ def _read_run(run_dir: Path, budget: int | None) -> dict[str, Any] | None:
         if ret > 0 and (first_goal is None or step < first_goal):
             first_goal = int(step)
     # How much the IDM's outputs of the same 256 held-out frames moved over each update's IDM steps
-    # (part_rnd._IDMBonus.diagnostics): the median over the run's updates, per output.
-    drift = {}
+    # (part_rnd._IDMBonus.diagnostics), per output: the median over the run's updates, and over each
+    # half of them (the IDM of a short run learns to find the agent partway, and the two halves differ).
+    drift: dict[str, float] = {}
+    z_scale = ATTENTION_CELLS / max(1, int(cfg.get("code_n") or 1))  # z as flips per 1 of the old code
     for view in DRIFT_VIEWS:
         values = [r[f"code/{view}_change"] for r in rows if isinstance(r.get(f"code/{view}_change"), (int, float))]
-        if values:
-            drift[view] = float(statistics.median(values))
-    if "z" in drift:  # as relative L1 too (flips per 1 of the old code), comparable with alpha's and f's
-        drift["z_rel_l1"] = drift["z"] * ATTENTION_CELLS / max(1, int(cfg.get("code_n") or 1))
+        if not values:
+            continue
+        scale = z_scale if view == "z" else 1.0
+        key = "z_rel_l1" if view == "z" else view
+        half = (len(values) + 1) // 2
+        drift[key] = float(statistics.median(values)) * scale
+        drift[f"{key}_first_half"] = float(statistics.median(values[:half])) * scale
+        drift[f"{key}_second_half"] = float(statistics.median(values[half:] or values[-1:])) * scale
+        if view == "z":
+            drift["z"] = float(statistics.median(values))
     return {
         "dir": str(run_dir),
         "bonus": cfg.get("bonus"),
@@ -319,9 +327,8 @@ def summarise(
         }
         drifts = [r["code_drift"] for r in rs if r["code_drift"]]
         if drifts:
-            per_bonus[bonus]["code_drift"] = {
-                key: mean_ci([d.get(key) for d in drifts]) for key in (*DRIFT_VIEWS, "z_rel_l1")
-            }
+            keys = sorted({key for d in drifts for key in d})
+            per_bonus[bonus]["code_drift"] = {key: mean_ci([d.get(key) for d in drifts]) for key in keys}
     game = games[0] if len(games) == 1 else (games or saved.get("game", "?"))
     return {"game": game, "total_steps": budget, "out": str(out), "bonuses": per_bonus, "runs": found}
 
@@ -379,19 +386,25 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         lines += [
             "## How much the IDM's outputs moved per update, during RL",
             "",
-            "| bonus | z: share of the 49 cells flipped | z: relative L1 | alpha: relative L1 | f: relative L1 |",
-            "|---|---|---|---|---|",
+            "| bonus | z, 1st half | z, 2nd half | alpha, 1st half | alpha, 2nd half | f, 1st half | f, 2nd half |",
+            "|---|---|---|---|---|---|---|",
         ]
+        empty = {"mean": None}
         for bonus, d in drifting.items():
-            cols = [_mean_ci_text(d[key], 4) for key in ("z", "z_rel_l1", "alpha", "f")]
+            cols = [
+                _mean_ci_text(d.get(f"{view}_{half}_half", empty), 3)
+                for view in ("z_rel_l1", "alpha", "f")
+                for half in ("first", "second")
+            ]
             lines.append(f"| {bonus} | {' | '.join(cols)} |")
         lines += [
             "",
             "- Every run with an attention IDM logs, per update, how much z (top-n of m, at the run's n), alpha "
             "and f of the same 256 held-out frames changed over that update's IDM steps (`code/*_change` in "
-            "metrics.jsonl). Per run the median over its updates; mean [95% CI] over seeds.",
-            "- z's relative L1 is the number of flipped cells per 1 of the old code (flips / n); alpha and f: "
-            "sum |new - old| / sum |old|.",
+            "metrics.jsonl). Per run the median over the first and over the second half of its updates; "
+            "mean [95% CI] over seeds. summary.json also has the median over all updates.",
+            "- All relative L1: for z the flipped cells per 1 of the old code (flips / n; a top-1 cell that "
+            "moves is 2), for alpha and f sum |new - old| / sum |old|.",
             "",
         ]
     return "\n".join(lines)
