@@ -316,7 +316,7 @@ def validate(cfg: TrainConfig) -> None:
         "--bonus fixed-feature-rnd needs --fixed-encoder PATH (see `partaware pretrain-idm --help`)",
     )
     need(
-        cfg.bonus != "oracle-rnd" or cfg.game == "SpriteMaze" or cfg.env_backend == "ram",
+        cfg.bonus != "oracle-rnd" or reports_positions(cfg),
         "--bonus oracle-rnd reads the agent's true position: train on SpriteMaze, or an ALE game with "
         "--env-backend ram (Seaquest, Qbert, Zaxxon, Hero, MontezumaRevenge)",
     )
@@ -328,6 +328,12 @@ def validate(cfg: TrainConfig) -> None:
         f"a rollout of {cfg.num_envs:,} envs x {cfg.num_steps:,} steps",
         (cfg.num_steps + 1) * cfg.num_envs * frame_bytes,
     )
+
+
+def reports_positions(cfg: TrainConfig) -> bool:
+    """Whether the env of this config reports the agent's position: SpriteMaze and the RAM backend do, ALE's
+    C++ vector env (the default backend) does not."""
+    return cfg.game == "SpriteMaze" or cfg.env_backend == "ram"
 
 
 def save_json(cfg: TrainConfig, path: Path) -> None:

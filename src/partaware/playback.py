@@ -77,12 +77,6 @@ def run_dir_of(checkpoint: Path) -> Path | None:
     return checkpoint.parent.parent if checkpoint.parent.name == CKPT_DIR else None
 
 
-def reports_positions(cfg: TrainConfig) -> bool:
-    """Whether the env of this config reports the agent's position: SpriteMaze and the RAM backend do, ALE's
-    C++ vector env (the default backend) does not."""
-    return cfg.game == "SpriteMaze" or cfg.env_backend == "ram"
-
-
 def _assigned(factory: Any, weights: Any, ckpt: Path, what: str) -> torch.nn.Module:
     """``factory()`` built on the meta device (no initialisation, no memory), then given the checkpoint's
     tensors; a mismatch (another architecture, a tampered file) is one :class:`CheckpointError` line."""

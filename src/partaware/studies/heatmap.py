@@ -28,13 +28,13 @@ from typing import Any
 
 import numpy as np
 
-from ..config import TrainConfig, load_json
+from ..config import TrainConfig, load_json, reports_positions
 from ..envs import make_env
 from ..errors import ConfigError, UsageError
 from ..fileio import save_figure_atomic
 from ..games import short_name
 from ..metrics import VISITS_FILE, VisitCounts
-from ..playback import Episode, load_agent, play, reports_positions
+from ..playback import Episode, load_agent, play
 
 NO_POSITIONS = (
     "its environment reports no agent positions (the default ALE backend hides the RAM); train with "
