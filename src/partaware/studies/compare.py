@@ -229,19 +229,18 @@ def _read_run(run_dir: Path, budget: int | None) -> dict[str, Any] | None:
     # (part_rnd._IDMBonus.diagnostics), per output: the median over the run's updates, and over each
     # half of them (the IDM of a short run learns to find the agent partway, and the two halves differ).
     drift: dict[str, float] = {}
-    z_scale = ATTENTION_CELLS / max(1, int(cfg.get("code_n") or 1))  # z as flips per 1 of the old code
     for view in DRIFT_VIEWS:
         values = [r[f"code/{view}_change"] for r in rows if isinstance(r.get(f"code/{view}_change"), (int, float))]
         if not values:
             continue
-        scale = z_scale if view == "z" else 1.0
-        key = "z_rel_l1" if view == "z" else view
         half = (len(values) + 1) // 2
-        drift[key] = float(statistics.median(values)) * scale
-        drift[f"{key}_first_half"] = float(statistics.median(values[:half])) * scale
-        drift[f"{key}_second_half"] = float(statistics.median(values[half:] or values[-1:])) * scale
-        if view == "z":
-            drift["z"] = float(statistics.median(values))
+        drift[view] = float(statistics.median(values))
+        drift[f"{view}_first_half"] = float(statistics.median(values[:half]))
+        drift[f"{view}_second_half"] = float(statistics.median(values[half:] or values[-1:]))
+    # z also as relative L1 like alpha and f: flips per 1 of the old code (share of the cells x cells / n)
+    z_scale = ATTENTION_CELLS / max(1, int(cfg.get("code_n") or 1))
+    for key in [k for k in drift if k.startswith("z")]:
+        drift[key.replace("z", "z_rel_l1", 1)] = drift[key] * z_scale
     return {
         "dir": str(run_dir),
         "bonus": cfg.get("bonus"),
@@ -353,13 +352,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         "|---|---|---|---|---|---|",
     ]
     for bonus, b in summary["bonuses"].items():
-        cells = b["final_cells"]
-        if cells["mean"] is None:
-            cell_txt = "n/a"
-        elif cells["ci95"] is None:
-            cell_txt = f"{cells['mean']:.1f} [n=1]"
-        else:
-            cell_txt = f"{cells['mean']:.1f} [{cells['ci95'][0]:.1f}, {cells['ci95'][1]:.1f}]"
+        cell_txt = _mean_ci_text(b["final_cells"], 1)
         g = b["first_goal"]
         med = g["median_step_never_reached_as_budget"]
         med_txt = f">= {med:,.0f}" if g["median_is_censored"] else f"{med:,.0f}"
