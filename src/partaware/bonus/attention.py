@@ -96,7 +96,7 @@ class AttentionIDM(nn.Module):
         self.channels = channels
         self.input_shape: tuple[int, int, int] = _INPUT_SHAPES[input_kind]
         self.map_size: tuple[int, int] = (MAP_SIDE, MAP_SIDE)
-        self.num_cells: int = 49
+        self.num_cells: int = MAP_SIDE * MAP_SIDE
         self.channels_last = False  # set by networks.use_channels_last: NHWC convs are faster on CPU
         #: compute precision of h_e and h_cls (agent.precision); h_a, hence m, alpha and z, stays float32
         self.precision = "fp32"

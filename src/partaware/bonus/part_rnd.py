@@ -180,9 +180,6 @@ class _IDMBonus(ExtraInputRND):
         self._held_before: dict[str, torch.Tensor] = {}
 
     # -- what the subclasses choose -----------------------------------------------------------
-    def code_shape(self, cfg: TrainConfig) -> tuple[int, ...]:
-        return (1, *self.idm.map_size)
-
     def make_code(self, idm_obs: torch.Tensor) -> torch.Tensor:
         """IDM view of s_{t+1} (B, C, H, W) uint8 -> the extra input (B, *extra_shape), unnormalised."""
         raise NotImplementedError
