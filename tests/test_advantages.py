@@ -2,7 +2,7 @@
 
 import torch
 
-from partaware.agent.advantages import gae
+from partaware.agents.ppo.advantages import gae
 
 
 def test_gae_by_hand_episodic():

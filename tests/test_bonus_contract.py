@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from partaware.agent.storage import Rollout
+from partaware.agents.ppo.storage import Rollout
 from partaware.bonus.attention import AttentionIDM
 from partaware.bonus.registry import available, make_bonus, needs_rgb
 from partaware.bonus.rnd import RNDBonus

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
+from partaware.agents.ppo.trainer import Trainer
 from partaware.envs.maze import SpriteMazeVecEnv
 from partaware.metrics import Coverage, VisitCounts
-from partaware.train import Trainer
 
 
 def test_coverage_counts_distinct_cells_and_rooms():

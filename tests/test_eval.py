@@ -12,13 +12,13 @@ import pytest
 import torch
 
 from conftest import tiny_config
+from partaware.agents.ppo.trainer import Trainer
 from partaware.checkpoint import checkpoint_paths, load_file
 from partaware.cli import main
 from partaware.envs import make_env
 from partaware.playback import choose_actions, episode_quota, load_agent, play
 from partaware.studies.evaluate import overlay_frame, summarize
 from partaware.studies.idm_accuracy import run_idm_accuracy
-from partaware.train import Trainer
 
 #: a 3x3 maze: a random agent reaches the goal within the 30-step cap often enough for returns of 0 and 1
 MAZE = dict(game="SpriteMaze", maze_size=3, max_episode_steps=30, total_steps=4 * 16 * 2, update_epochs=1)

@@ -8,9 +8,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from partaware.agents.ppo.trainer import Trainer
 from partaware.bonus.registry import make_bonus
 from partaware.envs.maze import SpriteMazeVecEnv
-from partaware.train import Trainer
 
 
 def _maze_transitions(n: int, seed: int = 0):

@@ -23,10 +23,10 @@ def test_import_contracts_hold():
 
 
 def test_public_names_and_a_user_bonus_through_the_registry():
+    from partaware.agents.ppo.trainer import Trainer
     from partaware.bonus.base import Bonus
     from partaware.bonus.registry import available, make_bonus, register
     from partaware.config import TrainConfig
-    from partaware.train import Trainer
 
     assert callable(Trainer) and TrainConfig().bonus == "rnd"
 

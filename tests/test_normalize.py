@@ -3,7 +3,7 @@
 import numpy as np
 import torch
 
-from partaware.agent.normalize import IntrinsicRewardScaler, ObsNormalizer, RewardForwardFilter, RunningMeanStd
+from partaware.nets.normalize import IntrinsicRewardScaler, ObsNormalizer, RewardForwardFilter, RunningMeanStd
 
 
 def test_running_mean_std_matches_numpy_over_merged_batches():

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import torch
 
+from partaware.agents.ppo.trainer import Trainer
 from partaware.bonus.attention import code_cell, oracle_code
 from partaware.config import ConfigError, validate
 from partaware.envs.maze import SpriteMazeVecEnv
-from partaware.train import Trainer
 
 
 def _agent_pixels(frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -66,7 +66,7 @@ def test_the_trainer_feeds_the_bonus_the_true_positions(tiny_cfg):
 
 def test_a_new_cell_raises_the_oracle_bonus_on_the_same_frame(tiny_cfg):
     """Eq. 14 with the oracle's z*: the frame fixed, a cell the predictor never saw scores higher."""
-    from partaware.agent.storage import Rollout
+    from partaware.agents.ppo.storage import Rollout
     from partaware.bonus.registry import make_bonus
 
     torch.manual_seed(0)

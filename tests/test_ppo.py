@@ -4,8 +4,8 @@ import copy
 
 import torch
 
-from partaware.agent.ppo import ppo_step
-from partaware.train import Trainer
+from partaware.agents.ppo.learner import ppo_step
+from partaware.agents.ppo.trainer import Trainer
 
 
 def test_chunked_ppo_step_equals_one_pass(tiny_cfg, fake_env_cls):

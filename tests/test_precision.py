@@ -8,12 +8,12 @@ import pytest
 import torch
 from torch import nn
 
-from partaware.agent import precision as precision_mod
-from partaware.agent.precision import native_bf16, resolve_precision, use_precision
+from partaware.agents.ppo.trainer import Trainer
 from partaware.bonus.rnd import RNDNet
 from partaware.cli import main
 from partaware.config import load_json
-from partaware.train import Trainer
+from partaware.nets import precision as precision_mod
+from partaware.nets.precision import native_bf16, resolve_precision, use_precision
 
 #: layers that run in float32 in every precision (agent/precision.py says why)
 FP32_LAYERS = {"actor", "critic_ext", "critic_int"}

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from partaware.agent import ppo
-from partaware.agent.networks import PolicyNet
-from partaware.agent.storage import minibatches
+from partaware.agents.ppo import learner as ppo
+from partaware.agents.ppo.policy import PolicyNet
+from partaware.agents.ppo.storage import minibatches
+from partaware.agents.ppo.trainer import Trainer
 from partaware.config import TrainConfig, resolve
 from partaware.games import check_game
-from partaware.train import Trainer
 
 
 def _gae_np(rewards, values, next_value, dones, gamma, lam):

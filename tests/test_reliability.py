@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 import torch
 
+from partaware.agents.ppo.trainer import NonFiniteError, Trainer
 from partaware.checkpoint import checkpoint_paths, load_file
 from partaware.cli import main
-from partaware.train import NonFiniteError, Trainer
 
 TIMING = {"sps", "rollout_sps"}  # wall-clock fields: the only ones allowed to differ
 RUN = [
@@ -216,7 +216,7 @@ def test_nan_right_after_a_good_checkpoint_keeps_it_and_resume_continues_from_it
     assert main(["train", *RUN, "--total-steps", str(4 * 16 * 2), "--run-dir", str(run)]) == 0
     good = checkpoint_paths(run)[-1]
     good_bytes = good.read_bytes()
-    from partaware.agent import ppo
+    from partaware.agents.ppo import learner as ppo
 
     real = ppo.ppo_losses
 

@@ -2,7 +2,7 @@
 
 import torch
 
-from partaware.agent.storage import Rollout
+from partaware.agents.ppo.storage import Rollout
 from partaware.bonus.registry import make_bonus
 
 

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import torch
 
-from partaware.agent.networks import use_channels_last
 from partaware.bonus.attention import AttentionIDM
 from partaware.bonus.registry import make_bonus
 from partaware.cli import main
 from partaware.config import TrainConfig, resolve
+from partaware.nets.layers import use_channels_last
 from partaware.studies.stability import (
     VARIANTS,
     Settings,

@@ -6,8 +6,8 @@ import json
 import pytest
 import torch
 
+from partaware.agents.ppo.trainer import Trainer
 from partaware.checkpoint import checkpoint_paths, load_latest
-from partaware.train import Trainer
 
 
 def _trainer(cfg, fake_env_cls, resume=False):
@@ -28,7 +28,7 @@ def test_nonzero_bonus_changes_advantages_and_int_coef_zero_is_plain_ppo(tiny_cf
     a = tr.compute_batch().advantages.clone()
     tr.rollout.int_rewards.mul_(10)
     torch.testing.assert_close(a, tr.compute_batch().advantages)
-    from partaware.agent.advantages import gae
+    from partaware.agents.ppo.advantages import gae
 
     _, v_ext, _ = tr.policy(tr.obs)
     ext_adv, _ = gae(

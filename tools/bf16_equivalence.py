@@ -31,11 +31,11 @@ import numpy as np
 import torch
 from scipy.stats import spearmanr
 
-from partaware.agent.normalize import IntrinsicRewardScaler
-from partaware.agent.precision import use_precision
 from partaware.bonus.attention import top_n_code
 from partaware.bonus.registry import make_bonus
 from partaware.config import TrainConfig, resolve
+from partaware.nets.normalize import IntrinsicRewardScaler
+from partaware.nets.precision import use_precision
 from partaware.stats import roc_auc
 from partaware.studies.novelty import collect_atari, split_by_position, train_idm
 

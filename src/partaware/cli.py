@@ -976,8 +976,8 @@ def _train(args: argparse.Namespace) -> int:
         if args.overwrite:
             remove_run_dir(run_dir)
 
+    from .agents.ppo.trainer import Trainer
     from .errors import NonFiniteError
-    from .train import Trainer
 
     trainer = Trainer(cfg, resume=args.resume is not None)
     try:

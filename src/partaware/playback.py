@@ -37,8 +37,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .agent.networks import PolicyNet, use_channels_last
-from .agent.precision import resolve_precision, use_precision
+from .agents.ppo.policy import PolicyNet
 from .bonus.attention import AttentionIDM
 from .bonus.registry import needs_rgb
 from .checkpoint import CKPT_DIR, first_line, load_any, load_file, load_weights
@@ -47,6 +46,8 @@ from .config import TrainConfig
 from .envs import VecEnv, make_env
 from .errors import CheckpointError, ConfigError
 from .metrics import VisitCounts
+from .nets.layers import use_channels_last
+from .nets.precision import resolve_precision, use_precision
 
 #: the IDM views a transition can be recorded in (bonus/part_rnd.py ``IDMInputs``)
 VIEWS = ("gray84", "rgb160")

@@ -15,11 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .agent.precision import resolve_precision
 from .bonus.attention import FRAME_PX as FRAME
 from .bonus.attention import MAP_SIDE as GRID
 from .bonus.attention import code_cell, oracle_code
 from .config import TrainConfig, resolve
+from .nets.precision import resolve_precision
 
 # FRAME, GRID, code_cell and oracle_code are the bonus layer's (the oracle-rnd bonus uses them too);
 # the studies take them from here with the data they describe.

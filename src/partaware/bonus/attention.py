@@ -22,8 +22,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..agent.networks import as_conv_input
-from ..agent.precision import compute_region
+from ..nets.layers import as_conv_input
+from ..nets.precision import compute_region
 
 IDM_INPUTS = ("rgb160", "gray84")
 #: side of the attention map m (and of the code z) over the frame: 7 x 7 cells

@@ -17,12 +17,36 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 
-from ..agent.storage import Rollout
 from ..config import TrainConfig
+
+
+class Transitions(Protocol):
+    """What a bonus reads of the transitions it scores and trains on, time-major: the on-policy
+    family's rollout (``agents.ppo.storage.Rollout``) is one. ``obs[t]`` is s_t for t in 0..T.
+
+    Shapes: obs (T+1, N, 4, 84, 84) uint8; rgb (T+1, N, 3, 160, 160) uint8 or None; actions (T, N)
+    int64; dones (T, N) float32; positions (T, N, 2) float32 or None; next_frames (T, N, 1, 84, 84),
+    the newest frame of each s_{t+1}.
+    """
+
+    obs: torch.Tensor
+    rgb: torch.Tensor | None
+    actions: torch.Tensor
+    dones: torch.Tensor
+    positions: torch.Tensor | None
+
+    @property
+    def num_steps(self) -> int: ...
+
+    @property
+    def num_envs(self) -> int: ...
+
+    @property
+    def next_frames(self) -> torch.Tensor: ...
 
 
 class Bonus(ABC):
@@ -54,14 +78,14 @@ class Bonus(ABC):
         positions (B, 2) for a bonus that :attr:`uses_positions`) into statistics."""
 
     @abstractmethod
-    def score(self, rollout: Rollout) -> torch.Tensor:
+    def score(self, rollout: Transitions) -> torch.Tensor:
         """The raw bonus (T, N), >= 0, no grad, scored with the statistics as they were; then fold the rollout in."""
 
-    def update(self, rollout: Rollout, index: torch.Tensor) -> dict[str, torch.Tensor]:
+    def update(self, rollout: Transitions, index: torch.Tensor) -> dict[str, torch.Tensor]:
         """One optimisation step on the samples ``index`` (flat t*N+n). Returns detached metrics."""
         return {}
 
-    def update_parts(self) -> dict[str, tuple[Callable[[Rollout, torch.Tensor], dict[str, torch.Tensor]], float]]:
+    def update_parts(self) -> dict[str, tuple[Callable[[Transitions, torch.Tensor], dict[str, torch.Tensor]], float]]:
         """The optimisation steps :meth:`update` is made of, by name, each with the share of a minibatch
         it trains on: ``{"rnd": (predictor_step, 0.25), ...}``. ``step(rollout, index)`` trains on exactly
         the samples ``index``. For measurements (``partaware bench``); training goes through ``update``."""
@@ -92,7 +116,7 @@ class Bonus(ABC):
         minimises under ``"loss"``."""
         return {}
 
-    def diagnostics(self, rollout: Rollout) -> dict[str, float]:
+    def diagnostics(self, rollout: Transitions) -> dict[str, float]:
         """Per-update extras for the logs (after all updates of the rollout)."""
         return {}
 
@@ -113,8 +137,8 @@ class NoBonus(Bonus):
     name = "none"
     needs_input_stats = False
 
-    def score(self, rollout: Rollout) -> torch.Tensor:
-        return torch.zeros_like(rollout.ext_rewards)
+    def score(self, rollout: Transitions) -> torch.Tensor:
+        return torch.zeros(rollout.actions.shape, device=rollout.actions.device)
 
 
 #: name -> bonus class; filled by :func:`register` as the bonus modules are imported

@@ -25,12 +25,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..agent.networks import as_conv_input, pass_size, use_channels_last
-from ..agent.optim import guarded_step
-from ..agent.precision import compute_region
-from ..agent.storage import Rollout
 from ..config import TrainConfig
-from .base import Bonus, register
+from ..nets.layers import as_conv_input, pass_size, use_channels_last
+from ..nets.optim import guarded_step
+from ..nets.precision import compute_region
+from .base import Bonus, Transitions, register
 
 #: samples per pass (CPU, GPU) when scoring and when training; see agent.networks.pass_size
 ICM_CHUNK = (256, 2048)
@@ -94,22 +93,22 @@ class ICMBonus(Bonus):
 
     # -- inside a rollout ------------------------------------------------------------------------
     @staticmethod
-    def _frames(rollout: Rollout) -> tuple[torch.Tensor, torch.Tensor]:
+    def _frames(rollout: Transitions) -> tuple[torch.Tensor, torch.Tensor]:
         """(T*N, 1, 84, 84) newest frames of s_t and of s_{t+1}."""
         return rollout.obs[:-1, :, -1:].flatten(0, 1), rollout.obs[1:, :, -1:].flatten(0, 1)
 
     @torch.no_grad()
-    def score(self, rollout: Rollout) -> torch.Tensor:
+    def score(self, rollout: Transitions) -> torch.Tensor:
         prev, nxt = self._frames(rollout)
         out = self.score_frames(nxt, prev_frames=prev, actions=rollout.actions.flatten())
         return out.view(rollout.num_steps, rollout.num_envs)
 
-    def update(self, rollout: Rollout, index: torch.Tensor) -> dict[str, torch.Tensor]:
+    def update(self, rollout: Transitions, index: torch.Tensor) -> dict[str, torch.Tensor]:
         keep = torch.rand(index.shape[0], device=self.device) < self.cfg.update_proportion
         index = index[keep]
         return self.icm_step(rollout, index[rollout.dones.flatten()[index] == 0])
 
-    def icm_step(self, rollout: Rollout, index: torch.Tensor) -> dict[str, torch.Tensor]:
+    def icm_step(self, rollout: Transitions, index: torch.Tensor) -> dict[str, torch.Tensor]:
         """One Adam step on the transitions ``index`` (flat t*N+n)."""
         if index.numel() == 0:
             return {}

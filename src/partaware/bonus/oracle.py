@@ -14,9 +14,8 @@ from __future__ import annotations
 
 import torch
 
-from ..agent.storage import Rollout
 from .attention import oracle_code
-from .base import register
+from .base import Transitions, register
 from .part_rnd import ExtraInputRND
 
 
@@ -32,7 +31,7 @@ class OracleRNDBonus(ExtraInputRND):
         super().init_stats(next_frames, rgb)
         self.code_norm.update(oracle_code(self._need_positions(positions)))
 
-    def prepare(self, rollout: Rollout) -> None:
+    def prepare(self, rollout: Transitions) -> None:
         self.codes = oracle_code(self._need_positions(rollout.positions).flatten(0, 1))
 
     def _need_positions(self, positions: torch.Tensor | None) -> torch.Tensor:

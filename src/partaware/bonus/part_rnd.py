@@ -26,14 +26,13 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
-from ..agent.networks import pass_size, use_channels_last
-from ..agent.normalize import ObsNormalizer
-from ..agent.optim import guarded_step
-from ..agent.storage import Rollout
 from ..config import TrainConfig
 from ..errors import CheckpointError, ConfigError
+from ..nets.layers import pass_size, use_channels_last
+from ..nets.normalize import ObsNormalizer
+from ..nets.optim import guarded_step
 from .attention import MAP_SIDE, AttentionIDM, code_change_fraction, soft_code, top_n_code
-from .base import register
+from .base import Transitions, register
 from .pretrained import load_pretrained_idm
 from .rnd import RNDBonus
 
@@ -53,7 +52,7 @@ class IDMInputs:
     def __init__(self, kind: str):
         self.kind = kind
 
-    def frames(self, rollout: Rollout) -> torch.Tensor:
+    def frames(self, rollout: Transitions) -> torch.Tensor:
         """(T+1, N, C, H, W) uint8, the IDM view of s_0..s_T."""
         if self.kind == "rgb160":
             if rollout.rgb is None:
@@ -61,10 +60,10 @@ class IDMInputs:
             return rollout.rgb
         return rollout.obs[:, :, -1:]
 
-    def next_states(self, rollout: Rollout, index: torch.Tensor) -> torch.Tensor:
+    def next_states(self, rollout: Transitions, index: torch.Tensor) -> torch.Tensor:
         return self.frames(rollout)[1:].flatten(0, 1)[index]
 
-    def states(self, rollout: Rollout, index: torch.Tensor) -> torch.Tensor:
+    def states(self, rollout: Transitions, index: torch.Tensor) -> torch.Tensor:
         return self.frames(rollout)[:-1].flatten(0, 1)[index]
 
 
@@ -92,7 +91,7 @@ class ExtraInputRND(RNDBonus):
         return cfg.code_fusion
 
     # -- inputs --------------------------------------------------------------------------------
-    def inputs(self, rollout: Rollout, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def inputs(self, rollout: Transitions, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         return self.net_input(rollout.next_frames.flatten(0, 1)[index], self.codes[index])
 
     def net_input(self, frames: torch.Tensor, code: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -107,7 +106,7 @@ class ExtraInputRND(RNDBonus):
             return x, None
         return frame, code.flatten(1)
 
-    def observe(self, rollout: Rollout) -> None:
+    def observe(self, rollout: Transitions) -> None:
         # After scoring, like the frame statistics: the code's statistics absorb the codes the bonus saw.
         super().observe(rollout)
         self.code_norm.update(self.codes)
@@ -132,11 +131,11 @@ class ExtraInputRND(RNDBonus):
 
     # -- diagnostics ---------------------------------------------------------------------------
     @torch.no_grad()
-    def diagnostics(self, rollout: Rollout) -> dict[str, float]:
+    def diagnostics(self, rollout: Transitions) -> dict[str, float]:
         return {"code/target_share": self.target_share(rollout)}
 
     @torch.no_grad()
-    def target_share(self, rollout: Rollout, samples: int = 256) -> float:
+    def target_share(self, rollout: Transitions, samples: int = 256) -> float:
         """Share of the target's output due to the extra input: with d_x = |T(x,c) - T(0,c)| and
         d_c = |T(x,c) - T(x,0)| (0 = the whitened mean input), the mean of d_c / (d_x + d_c)."""
         index = torch.arange(min(samples, rollout.num_steps * rollout.num_envs), device=self.device)
@@ -198,7 +197,7 @@ class _IDMBonus(ExtraInputRND):
         idm_obs = rgb if self.cfg.idm_input == "rgb160" else next_frames
         self.code_norm.update(self.compute_codes(idm_obs))
 
-    def prepare(self, rollout: Rollout) -> None:
+    def prepare(self, rollout: Transitions) -> None:
         # z_{t+1} from the current IDM (Algorithm 1); it is stored and reused by every update.
         T, N = rollout.num_steps, rollout.num_envs
         # A view, not an index: gathering all T*N RGB frames would copy 1.3 GB at 128 x 128.
@@ -209,7 +208,7 @@ class _IDMBonus(ExtraInputRND):
         self._held_before = self._held_out_views()
 
     # -- training ------------------------------------------------------------------------------
-    def update(self, rollout: Rollout, index: torch.Tensor) -> dict[str, torch.Tensor]:
+    def update(self, rollout: Transitions, index: torch.Tensor) -> dict[str, torch.Tensor]:
         metrics = super().update(rollout, index)  # the RND predictor, on the stored codes
         if not self.train_idm:
             return metrics
@@ -232,7 +231,7 @@ class _IDMBonus(ExtraInputRND):
     def extra_input(self, idm_frames: torch.Tensor) -> torch.Tensor:
         return self.compute_codes(idm_frames)
 
-    def idm_step(self, rollout: Rollout, index: torch.Tensor) -> dict[str, torch.Tensor]:
+    def idm_step(self, rollout: Transitions, index: torch.Tensor) -> dict[str, torch.Tensor]:
         """One Adam step of the IDM on the transitions ``index`` (flat t*N+n, none crossing an episode
         end): the mean cross-entropy over all of them, its gradient accumulated over chunks of
         IDM_TRAIN_CHUNK samples, the same step for a fraction of the memory (the RGB activations of
@@ -261,7 +260,7 @@ class _IDMBonus(ExtraInputRND):
         return {"z": top_n_code(m, self.cfg.code_n), "alpha": soft_code(m), "f": f}
 
     @torch.no_grad()
-    def diagnostics(self, rollout: Rollout) -> dict[str, float]:
+    def diagnostics(self, rollout: Transitions) -> dict[str, float]:
         """How much z, alpha and f of the same held-out frames changed over this update's IDM steps,
         and how much of the target's output the extra input accounts for."""
         after = self._held_out_views()
@@ -365,7 +364,7 @@ class FixedFeatureRNDBonus(FeatureRNDBonus):
         self._require_encoder()
         super().init_stats(next_frames, rgb)
 
-    def score(self, rollout: Rollout) -> torch.Tensor:
+    def score(self, rollout: Transitions) -> torch.Tensor:
         self._require_encoder()
         return super().score(rollout)
 

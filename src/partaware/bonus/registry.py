@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import torch
 
-from ..agent.precision import resolve_precision, use_precision
 from ..config import TrainConfig
 from ..errors import ConfigError
+from ..nets.precision import resolve_precision, use_precision
 from . import icm, oracle, part_rnd, rnd  # noqa: F401  (registers the built-in bonuses)
 from .base import REGISTRY, Bonus, register
 

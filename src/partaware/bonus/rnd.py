@@ -12,13 +12,12 @@ from typing import Any
 import torch
 from torch import nn
 
-from ..agent.networks import NATURE_FEATURES, as_conv_input, layer_init, nature_convs, pass_size, use_channels_last
-from ..agent.normalize import ObsNormalizer
-from ..agent.optim import guarded_step
-from ..agent.precision import compute_region
-from ..agent.storage import Rollout
 from ..config import TrainConfig
-from .base import Bonus, register
+from ..nets.layers import NATURE_FEATURES, as_conv_input, layer_init, nature_convs, pass_size, use_channels_last
+from ..nets.normalize import ObsNormalizer
+from ..nets.optim import guarded_step
+from ..nets.precision import compute_region
+from .base import Bonus, Transitions, register
 
 #: samples per pass, (CPU, GPU), when scoring a whole rollout without gradients and when training
 #: the predictor (gradients accumulated over the chunks: the same step); see networks.pass_size
@@ -89,7 +88,7 @@ class RNDBonus(Bonus):
         self.obs_norm = ObsNormalizer((1, 84, 84), clip=cfg.obs_clip, device=device)
 
     # -- inputs ------------------------------------------------------------------------------
-    def inputs(self, rollout: Rollout, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def inputs(self, rollout: Transitions, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The RND input of the samples ``index`` (flat t*N+n) of a scored rollout."""
         return self.net_input(rollout.next_frames.flatten(0, 1)[index], None)
 
@@ -98,10 +97,10 @@ class RNDBonus(Bonus):
         input, e.g. the code z): the whitened frame, and the extra vector of the ``concat`` fusion."""
         return self.obs_norm.normalize(frames), None
 
-    def prepare(self, rollout: Rollout) -> None:
+    def prepare(self, rollout: Transitions) -> None:
         """Compute what scoring needs beyond the frames (subclasses: the code z), before :meth:`score`."""
 
-    def observe(self, rollout: Rollout) -> None:
+    def observe(self, rollout: Transitions) -> None:
         """Fold this rollout into the input statistics, *after* it was scored (reference RND scores with the
         old statistics, ppo_agent.py:484-489, then updates them with the rollout's frames s_0..s_{T-1},
         the newest of each stack, lines 491-494; the predictor then trains with the updated ones)."""
@@ -120,7 +119,7 @@ class RNDBonus(Bonus):
         return (self.predictor(x, extra) - target).square().mean(1)
 
     @torch.no_grad()
-    def score(self, rollout: Rollout) -> torch.Tensor:
+    def score(self, rollout: Transitions) -> torch.Tensor:
         self.prepare(rollout)
         T, N = rollout.num_steps, rollout.num_envs
         out = torch.empty(T * N, device=self.device)
@@ -129,13 +128,13 @@ class RNDBonus(Bonus):
         self.observe(rollout)  # after scoring: the reference order
         return out.view(T, N)
 
-    def update(self, rollout: Rollout, index: torch.Tensor) -> dict[str, torch.Tensor]:
+    def update(self, rollout: Transitions, index: torch.Tensor) -> dict[str, torch.Tensor]:
         # Train on a random share of the minibatch (update_proportion), on the very frames the bonus
         # scored: s_{t+1}, not s_t (cleanrl's RND script trained on s_t).
         keep = torch.rand(index.shape[0], device=self.device) < self.cfg.update_proportion
         return self.predictor_step(rollout, index[keep])
 
-    def predictor_step(self, rollout: Rollout, index: torch.Tensor) -> dict[str, torch.Tensor]:
+    def predictor_step(self, rollout: Transitions, index: torch.Tensor) -> dict[str, torch.Tensor]:
         """One Adam step of the predictor on the samples ``index`` of a scored rollout."""
         if index.numel() == 0:
             return {}

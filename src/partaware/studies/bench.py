@@ -95,9 +95,9 @@ def _rate(fn, samples: int, repeats: int, device: torch.device) -> float:
 
 def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str, Any]:
     """Every figure for one bonus (runs in its own process)."""
-    from ..agent.ppo import ppo_step
-    from ..agent.storage import minibatches
-    from ..train import Trainer
+    from ..agents.ppo.learner import ppo_step
+    from ..agents.ppo.storage import minibatches
+    from ..agents.ppo.trainer import Trainer
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = dataclasses.replace(
@@ -200,8 +200,8 @@ def run_bench(
 ) -> dict[str, Any]:
     """Every bonus (and IDM input) in every precision, each in its own process. Ratios: ``full_over_rnd``
     against rnd in the same precision, ``full_over_fp32`` against the same bonus in fp32."""
-    from ..agent.precision import native_bf16
-    from ..train import resolve_device
+    from ..agents.ppo.trainer import resolve_device
+    from ..nets.precision import native_bf16
 
     ctx = mp.get_context("spawn")
     results = []

@@ -36,11 +36,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..agent.precision import use_precision
 from ..bonus.attention import AttentionIDM
 from ..bonus.registry import make_bonus
 from ..config import TrainConfig
 from ..fileio import save_figure_atomic, write_text_atomic
+from ..nets.precision import use_precision
 from ..stats import mean_ci, roc_auc
 from ..transitions import (
     GRID,

@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..agent.networks import PolicyNet
-from ..agent.ppo import act
+from ..agents.ppo.learner import act
+from ..agents.ppo.policy import PolicyNet
 from ..bonus.attention import AttentionIDM
 from ..bonus.pretrained import PRETRAINED_FORMAT, load_pretrained_idm, save_pretrained  # noqa: F401 (re-exported)
 from ..checkpoint import CheckpointError, load_any, load_weights

@@ -46,12 +46,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..agent.networks import use_channels_last
-from ..agent.precision import use_precision
 from ..bonus.attention import AttentionIDM, code_change_fraction, soft_code, top_n_code
 from ..bonus.registry import make_bonus
 from ..config import TrainConfig
 from ..fileio import save_figure_atomic, write_text_atomic
+from ..nets.layers import use_channels_last
+from ..nets.precision import use_precision
 from ..stats import mean_ci, roc_auc
 from ..transitions import (
     GRID,

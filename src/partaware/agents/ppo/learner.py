@@ -7,10 +7,11 @@ import dataclasses
 import torch
 from torch.distributions import Categorical
 
-from ..config import TrainConfig
-from ..errors import NonFiniteError
-from .networks import PolicyNet, pass_size
-from .optim import guarded_step
+from ...config import TrainConfig
+from ...errors import NonFiniteError
+from ...nets.layers import pass_size
+from ...nets.optim import guarded_step
+from .policy import PolicyNet
 from .storage import Batch
 
 #: samples per forward/backward inside a PPO minibatch, (CPU, GPU); gradients are accumulated

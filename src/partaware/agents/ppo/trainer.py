@@ -27,20 +27,21 @@ from typing import Any
 import numpy as np
 import torch
 
-from . import __version__
-from .agent.advantages import gae
-from .agent.networks import PolicyNet, use_channels_last
-from .agent.normalize import IntrinsicRewardScaler
-from .agent.ppo import act, ppo_step
-from .agent.precision import resolve_precision, use_precision
-from .agent.storage import Batch, Rollout, minibatches
-from .bonus.registry import make_bonus, needs_rgb
-from .checkpoint import checkpoint_paths, load_latest, pack_numpy, save_checkpoint, unpack_numpy
-from .config import RESUME_OVERRIDES, TrainConfig, save_json
-from .envs import VecEnv, make_env
-from .errors import CheckpointError, ConfigError, NonFiniteError
-from .fileio import write_text_atomic
-from .metrics import VISITS_FILE, Coverage, EpisodeTracker, RunLogger, VisitCounts
+from ... import __version__
+from ...bonus.registry import make_bonus, needs_rgb
+from ...checkpoint import checkpoint_paths, load_latest, pack_numpy, save_checkpoint, unpack_numpy
+from ...config import RESUME_OVERRIDES, TrainConfig, save_json
+from ...envs import VecEnv, make_env
+from ...errors import CheckpointError, ConfigError, NonFiniteError
+from ...fileio import write_text_atomic
+from ...metrics import VISITS_FILE, Coverage, EpisodeTracker, RunLogger, VisitCounts
+from ...nets.layers import use_channels_last
+from ...nets.normalize import IntrinsicRewardScaler
+from ...nets.precision import resolve_precision, use_precision
+from .advantages import gae
+from .learner import act, ppo_step
+from .policy import PolicyNet
+from .storage import Batch, Rollout, minibatches
 
 #: 2: reference RND's policy network (issue 11); checkpoints of format 1 do not fit it
 CHECKPOINT_FORMAT = 2
