@@ -6,7 +6,6 @@ import torch
 from partaware.agents.ppo.storage import Rollout
 from partaware.bonus.attention import AttentionIDM
 from partaware.bonus.registry import available, make_bonus, needs_rgb
-from partaware.bonus.rnd import RNDBonus
 from partaware.config import ConfigError, validate
 from partaware.studies.pretrain import save_pretrained
 
@@ -150,7 +149,7 @@ def test_never_seen_code_raises_part_rnd_bonus_on_a_familiar_frame(tiny_cfg, fus
 
     bonus.codes = familiar
     for _ in range(150):
-        RNDBonus.update(bonus, ro, torch.arange(64))  # the predictor alone: the IDM plays no part here
+        bonus.predictor_step(ro, torch.arange(64))  # the predictor alone: the IDM plays no part here
     fam, nov = bonus_of(familiar), bonus_of(novel)
     assert nov.mean() > 2 * fam.mean(), (fam.mean().item(), nov.mean().item())
 

@@ -23,12 +23,14 @@ def test_import_contracts_hold():
 
 
 def test_public_names_and_a_user_bonus_through_the_registry():
-    from partaware.agents.ppo.trainer import Trainer
-    from partaware.bonus.base import Bonus
+    """The names users import, and a bonus registered in a script built by name (tests/test_plugins.py trains
+    one end to end, from a plugin file, through the Python API and the CLI)."""
+    from partaware.bonus.base import REGISTRY, Bonus
+    from partaware.bonus.frames import FrameBonus
     from partaware.bonus.registry import available, make_bonus, register
     from partaware.config import TrainConfig
 
-    assert callable(Trainer) and TrainConfig().bonus == "rnd"
+    assert TrainConfig().bonus in available()
 
     @register("test-constant")
     class ConstantBonus(Bonus):
@@ -41,9 +43,15 @@ def test_public_names_and_a_user_bonus_through_the_registry():
         assert "test-constant" in available()
         bonus = make_bonus(TrainConfig(bonus="test-constant"), num_actions=3, device=torch.device("cpu"))
         assert isinstance(bonus, ConstantBonus) and bonus.name == "test-constant"
-        with pytest.raises(ValueError, match="registered twice"):
-            register("test-constant")(ConstantBonus)
-    finally:
-        from partaware.bonus.base import REGISTRY
+        # the studies' interface is optional: a trainer-only bonus does not offer it, RND does
+        assert not isinstance(bonus, FrameBonus)
+        assert isinstance(make_bonus(TrainConfig(bonus="rnd"), 3, torch.device("cpu")), FrameBonus)
 
+        class AnotherBonus(ConstantBonus):
+            pass
+
+        with pytest.raises(ValueError, match="registered twice.*replace=True"):
+            register("test-constant")(AnotherBonus)
+        assert REGISTRY["test-constant"] is ConstantBonus
+    finally:
         REGISTRY.pop("test-constant", None)

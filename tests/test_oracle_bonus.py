@@ -90,10 +90,12 @@ def test_a_new_cell_raises_the_oracle_bonus_on_the_same_frame(tiny_cfg):
 
 
 def test_oracle_needs_an_env_that_knows_the_position(tiny_cfg, fake_env_cls):
+    from partaware.bonus.registry import check_config  # the bonus's own checks (validate's are generic)
+
     with pytest.raises(ConfigError, match="--env-backend ram"):
-        validate(tiny_cfg(bonus="oracle-rnd", game="Seaquest", env_backend="vector"))
-    validate(tiny_cfg(bonus="oracle-rnd", game="Seaquest", env_backend="ram"))
-    validate(tiny_cfg(bonus="oracle-rnd", game="SpriteMaze"))
+        check_config(tiny_cfg(bonus="oracle-rnd", game="Seaquest", env_backend="vector"))
+    check_config(tiny_cfg(bonus="oracle-rnd", game="Seaquest", env_backend="ram"))
+    check_config(tiny_cfg(bonus="oracle-rnd", game="SpriteMaze"))
     cfg = tiny_cfg(bonus="oracle-rnd", game="SpriteMaze")
     with pytest.raises(ConfigError, match="does not report"):
         Trainer(cfg, env=fake_env_cls(cfg.num_envs))  # the fake env reports no positions

@@ -4,6 +4,13 @@ Every hyperparameter has exactly one default, here. The CLI builds its flags fro
 ``help`` metadata becomes ``--help``), a run saves the fully resolved config as JSON, and ``--resume``
 reads it back. Values the paper ties to a game family (Section V-E) default to ``None`` and are filled
 in from :data:`PRESETS` by :func:`resolve`.
+
+Each field carries its role in its metadata: :data:`LEARNING` (it shapes what is learned; the default) or
+:data:`EXECUTION` (how or where the run executes), and whether ``--resume`` may change it. Every list of such
+fields is derived from that: :data:`EXECUTION_FIELDS` and :data:`RESUME_OVERRIDES`.
+
+:func:`validate` checks every value that needs no other layer; what depends on the bonus (it exists, its own
+settings hold) is :func:`partaware.bonus.registry.check_config`'s, above this module.
 """
 
 from __future__ import annotations
@@ -19,9 +26,26 @@ from . import checks
 from .errors import ConfigError
 from .games import is_sparse, short_name
 
+#: a setting that shapes what the agent learns: two runs that differ in one are two methods (the default role)
+LEARNING = "learning"
+#: a setting of how or where a run executes: the same run with another value learns the same thing (up to
+#: floating-point rounding), so reports never compare it
+EXECUTION = "execution"
 
-def _f(default: Any, help: str, **kw: Any) -> Any:
-    return field(default=default, metadata={"help": help, **kw})
+
+def _f(default: Any, help: str, *, role: str = LEARNING, resume: bool = False, **kw: Any) -> Any:
+    """A field with its ``help`` (the CLI's ``--help``), its ``role`` (:data:`LEARNING` or :data:`EXECUTION`) and
+    whether ``--resume`` may change it (``resume``)."""
+    metadata = {"help": help, "role": role, "resume": resume, **kw}
+    if isinstance(default, list):  # a mutable default: every config gets its own copy
+        return field(default_factory=lambda: list(default), metadata=metadata)
+    return field(default=default, metadata=metadata)
+
+
+def _execution(default: Any, help: str, **kw: Any) -> Any:
+    """A field that does not change what is learned. A resume may change it unless ``resume=False`` is given: a
+    run can then have had two values of it, so nothing may treat it as a setting of the method."""
+    return _f(default, help, role=EXECUTION, **{"resume": True, **kw})
 
 
 #: Section V-E: dense-reward games use gamma_E = gamma_I = 0.99 and entropy 0.01; sparse-reward
@@ -34,20 +58,6 @@ PRESETS: dict[str, dict[str, float]] = {
 #: cells of the attention IDM's 7x7 map (bonus/attention.py); n of Eq. 13 cannot exceed it
 ATTENTION_CELLS = 49
 
-#: flags that may be changed when resuming a run (they do not change what the agent learns)
-RESUME_OVERRIDES = (
-    "total_steps",
-    "device",
-    "progress",
-    "torch_threads",
-    "env_threads",
-    "checkpoint_every",
-    "keep_checkpoints",
-    "precision",  # checkpoints hold float32 weights in every precision
-)
-
-BONUS_CHOICES = ("none", "rnd", "part-rnd", "soft-rnd", "feature-rnd", "icm", "oracle-rnd", "fixed-feature-rnd")
-
 
 @dataclass
 class TrainConfig:
@@ -59,29 +69,38 @@ class TrainConfig:
         "ALE game: a short name (Seaquest, Qbert, Zaxxon, Hero, Solaris, "
         "MontezumaRevenge), any ALE/<Name>-v5 id, or SpriteMaze (synthetic, CPU-fast)",
     )
-    bonus: str = _f("rnd", "exploration bonus", choices=BONUS_CHOICES)
+    bonus: str = _f("rnd", "exploration bonus, by its registry name (partaware.bonus.registry)")
+    # Where the bonus's code is found (what is learned is `bonus`); a plugin file that moved is named anew on resume.
+    plugins: list[str] = _execution(
+        [],
+        "modules to import before the bonus is looked up, each a module name or a path to a .py file whose "
+        "@register adds bonuses; config.json records them, so resume and eval import them again",
+    )
     seed: int = _f(1, "seed for Python, NumPy, torch and the environments")
-    total_steps: int = _f(50_000_000, "agent steps summed over all envs (one agent step = 4 frames)")
-    run_dir: str | None = _f(None, "run directory (default: runs/<game>-<bonus>-s<seed>)")
+    # the budget: a resume may extend it (a learning setting all the same: reports compare runs of one budget)
+    total_steps: int = _f(50_000_000, "agent steps summed over all envs (one agent step = 4 frames)", resume=True)
+    run_dir: str | None = _execution(None, "run directory (default: runs/<game>-<bonus>-s<seed>)")
     preset: str = _f(
         "auto",
         "hyperparameter family of Section V-E; auto picks sparse for Solaris and MontezumaRevenge, dense otherwise",
         choices=("auto", "dense", "sparse"),
     )
 
-    # --- environment (protocol.md, Section V-E) -----------------------------------------------
+    # --- environment (docs/protocol.md, Section V-E) -----------------------------------------------
     num_envs: int = _f(128, "parallel environments")
     sticky_action_prob: float = _f(0.25, "probability that ALE repeats the previous action each frame")
     frame_skip: int = _f(4, "frames per agent step; the observation max-pools the last two")
     max_episode_steps: int = _f(4500, "episode cap in agent steps (4500 = 18,000 frames, as reference RND)")
-    env_threads: int = _f(0, "ALE emulator threads (0 = one per core)")
+    env_threads: int = _execution(0, "ALE emulator threads (0 = one per core)")
     maze_size: int = _f(7, "SpriteMaze only: cells per side of the maze (2..16; the goal is the far corner)")
-    env_backend: str = _f(
+    # Both backends run the same protocol (execution), but their env states differ, so a resume keeps it.
+    env_backend: str = _execution(
         "vector",
         "ALE backend: vector (ale-py's C++ AtariVectorEnv, fastest) or ram (one "
         "ALE per env in Python, reads RAM so the run logs the agent's position coverage "
         "and rooms; Seaquest, Qbert, Zaxxon, Hero and MontezumaRevenge, see envs/ram_positions.py)",
         choices=("vector", "ram"),
+        resume=False,
     )
 
     # --- PPO ----------------------------------------------------------------------------------
@@ -150,25 +169,30 @@ class TrainConfig:
         "input channel; concat = per-cell, joined to the conv features",
         choices=("channel", "concat"),
     )
-    fixed_encoder: str | None = _f(None, "pretrained IDM checkpoint for fixed-feature-rnd")
+    # Read only when a run starts: a resumed run takes the encoder from its checkpoint, so the file may have moved
+    # and a resume may name its new place (the weights, hence what is learned, cannot change).
+    fixed_encoder: str | None = _f(None, "pretrained IDM checkpoint for fixed-feature-rnd", resume=True)
 
     # --- ICM (Pathak et al. 2017; the Rainbow+ICM row of Table II) ------------------------------
     icm_beta: float = _f(0.2, "ICM's loss is (1 - beta) * L_inverse + beta * L_forward (Pathak's beta: 0.2)")
 
     # --- system -------------------------------------------------------------------------------
-    device: str = _f("auto", "torch device: auto, cpu, cuda, cuda:1, ...")
-    torch_threads: int = _f(0, "torch intra-op threads (0 = torch default)")
-    channels_last: bool = _f(True, "channels_last memory format for convolutions")
+    device: str = _execution("auto", "torch device: auto, cpu, cuda, cuda:1, ...")
+    torch_threads: int = _execution(0, "torch intra-op threads (0 = torch default)")
+    channels_last: bool = _execution(True, "channels_last memory format for convolutions")
+    # A learning setting (bf16 rounds what the nets compute, so a report keeps fp32 and bf16 runs apart) that a
+    # resume may change all the same: checkpoints hold float32 weights in every precision.
     precision: str = _f(
         "fp32",
         "compute precision of the nets: bf16 autocast (weights, optimiser state, statistics and the bonus "
         "error stay float32), fp32, or auto (bf16 where the CPU or GPU does it natively); config.json "
         "records the resolved choice",
         choices=("fp32", "bf16", "auto"),
+        resume=True,
     )
-    checkpoint_every: int = _f(10, "write a checkpoint every this many updates (and at the end)")
-    keep_checkpoints: int = _f(3, "how many recent checkpoints to keep")
-    progress: bool = _f(True, "show a progress bar")
+    checkpoint_every: int = _execution(10, "write a checkpoint every this many updates (and at the end)")
+    keep_checkpoints: int = _execution(3, "how many recent checkpoints to keep")
+    progress: bool = _execution(True, "show a progress bar")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -182,15 +206,9 @@ class TrainConfig:
         if unknown:
             raise ConfigError(f"unknown config keys {sorted(unknown)}")
         for f in dataclasses.fields(cls):  # JSON types against the field's annotation
-            if f.name not in data:
-                continue
-            value, kind = data[f.name], str(f.type)
-            allowed = {"int": (int,), "float": (int, float), "bool": (bool,), "str": (str,)}[kind.split(" |")[0]]
-            ok = (value is None and "None" in kind) or (
-                isinstance(value, allowed) and not (isinstance(value, bool) and bool not in allowed)
-            )
-            if not ok:
-                raise ConfigError(f"{f.name} is {value!r} ({type(value).__name__}); it must be {kind}")
+            if f.name in data and not _fits(data[f.name], str(f.type)):
+                value = data[f.name]
+                raise ConfigError(f"{f.name} is {value!r} ({type(value).__name__}); it must be {f.type}")
         return cls(**data)
 
     # Derived sizes -------------------------------------------------------------------------
@@ -205,6 +223,30 @@ class TrainConfig:
     @property
     def num_iterations(self) -> int:
         return max(1, math.ceil(self.total_steps / self.batch_size))
+
+
+#: the Python types a JSON value may have for each field type
+_JSON_TYPES: dict[str, tuple[type, ...]] = {"int": (int,), "float": (int, float), "bool": (bool,), "str": (str,)}
+
+
+def _fits(value: Any, kind: str) -> bool:
+    """Whether a JSON value fits a field's annotation: ``int``, ``float | None``, ``list[str]``, ..."""
+    if value is None:
+        return "None" in kind
+    base = kind.split(" |")[0]
+    if base.startswith("list[") and base.endswith("]"):
+        return isinstance(value, list) and all(_fits(item, base[5:-1]) for item in value)
+    allowed = _JSON_TYPES[base]
+    return isinstance(value, allowed) and not (isinstance(value, bool) and bool not in allowed)
+
+
+#: the fields that do not change what is learned (role :data:`EXECUTION`): reports never compare them
+EXECUTION_FIELDS: frozenset[str] = frozenset(
+    f.name for f in dataclasses.fields(TrainConfig) if f.metadata["role"] == EXECUTION
+)
+#: the fields ``--resume`` may change: the execution fields but the env backend, the budget (``total_steps``) and
+#: the place of the fixed encoder's file
+RESUME_OVERRIDES: frozenset[str] = frozenset(f.name for f in dataclasses.fields(TrainConfig) if f.metadata["resume"])
 
 
 def preset_for(game: str) -> str:
@@ -236,6 +278,22 @@ _POSITIVE_INTS = {
 }
 
 
+def _check_each_field(cfg: TrainConfig) -> None:
+    """Every float finite, every int an int, every str of a field with choices one of them (a config.json, or
+    a config built in Python, may hold anything)."""
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if value is None:
+            continue
+        if str(f.type).startswith("float"):
+            checks.check_float(f.name, value)
+        elif str(f.type).startswith("int"):
+            checks.check_int(f.name, value)
+        choices = f.metadata.get("choices")
+        if choices and value not in choices:
+            raise ConfigError(f"{checks.flag(f.name)} {value!r}: choose from {', '.join(choices)}")
+
+
 def validate(cfg: TrainConfig) -> None:
     """Raise :class:`ConfigError` with a message that says how to fix the first problem found.
 
@@ -247,14 +305,7 @@ def validate(cfg: TrainConfig) -> None:
         if not ok:
             raise ConfigError(msg)
 
-    for f in dataclasses.fields(cfg):  # every float finite, every int an int (a config.json may hold anything)
-        value = getattr(cfg, f.name)
-        if value is None:
-            continue
-        if str(f.type).startswith("float"):
-            checks.check_float(f.name, value)
-        elif str(f.type).startswith("int"):
-            checks.check_int(f.name, value)
+    _check_each_field(cfg)
     for name, high in _POSITIVE_INTS.items():
         checks.check_int(name, getattr(cfg, name), 1, high)
     checks.check_seed("seed", cfg.seed, cfg.num_envs)
@@ -296,14 +347,11 @@ def validate(cfg: TrainConfig) -> None:
         cfg.code_n <= ATTENTION_CELLS,
         f"--code-n {cfg.code_n} is larger than the {ATTENTION_CELLS} cells of the 7x7 attention map",
     )
-    need(cfg.bonus in BONUS_CHOICES, f"unknown bonus {cfg.bonus!r}; choose from {', '.join(BONUS_CHOICES)}")
-    for f in dataclasses.fields(cfg):  # the choices of every str field (a config.json may hold anything)
-        choices = f.metadata.get("choices")
-        if choices and f.name != "bonus":
-            need(
-                getattr(cfg, f.name) in choices,
-                f"{checks.flag(f.name)} {getattr(cfg, f.name)!r}: choose from {', '.join(choices)}",
-            )
+    need(isinstance(cfg.bonus, str) and cfg.bonus != "", f"--bonus must name a registered bonus, got {cfg.bonus!r}")
+    need(
+        isinstance(cfg.plugins, list) and all(isinstance(p, str) and p.strip() for p in cfg.plugins),
+        f"--plugin: plugins is a list of import specs (module names or .py paths), got {cfg.plugins!r}",
+    )
     checks.check_int("torch_threads", cfg.torch_threads, 0, checks.MAX_THREADS)
     checks.check_int("env_threads", cfg.env_threads, 0, checks.MAX_THREADS)
     need(
@@ -311,29 +359,19 @@ def validate(cfg: TrainConfig) -> None:
         f"--maze-size must be between 2 and 16 (a 3-pixel sprite must fit in a cell "
         f"of 84 // maze_size pixels), got {cfg.maze_size}",
     )
-    need(
-        cfg.bonus != "fixed-feature-rnd" or cfg.fixed_encoder is not None,
-        "--bonus fixed-feature-rnd needs --fixed-encoder PATH (see `partaware pretrain-idm --help`)",
-    )
-    need(
-        cfg.bonus != "oracle-rnd" or reports_positions(cfg),
-        "--bonus oracle-rnd reads the agent's true position: train on SpriteMaze, or an ALE game with "
-        "--env-backend ram (Seaquest, Qbert, Zaxxon, Hero, MontezumaRevenge)",
-    )
     checks.check_device("device", cfg.device)
-    # The rollout is allocated in one piece: refuse one that cannot fit before numpy or torch try.
-    idm_rgb = cfg.bonus in ("part-rnd", "soft-rnd", "feature-rnd", "fixed-feature-rnd") and cfg.idm_input == "rgb160"
-    frame_bytes = 4 * 84 * 84 + (3 * 160 * 160 if idm_rgb else 0)
+    # The bonus's own checks (an RGB rollout among them) are its class's: partaware.bonus.registry.check_config.
+    check_rollout_memory(cfg, with_rgb=False)
+
+
+def check_rollout_memory(cfg: TrainConfig, with_rgb: bool) -> None:
+    """The rollout is allocated in one piece: refuse one that cannot fit before numpy or torch try (with the
+    160x160 RGB frames of an IDM that reads them, ``with_rgb``)."""
+    frame_bytes = 4 * 84 * 84 + (3 * 160 * 160 if with_rgb else 0)
     checks.check_memory(
         f"a rollout of {cfg.num_envs:,} envs x {cfg.num_steps:,} steps",
         (cfg.num_steps + 1) * cfg.num_envs * frame_bytes,
     )
-
-
-def reports_positions(cfg: TrainConfig) -> bool:
-    """Whether the env of this config reports the agent's position: SpriteMaze and the RAM backend do, ALE's
-    C++ vector env (the default backend) does not."""
-    return cfg.game == "SpriteMaze" or cfg.env_backend == "ram"
 
 
 def save_json(cfg: TrainConfig, path: Path) -> None:

@@ -7,7 +7,7 @@ to RND next to the frame.
 
 Shapes used below: B = batch, C = encoder channels, A = number of actions, 7 x 7 = map size.
 
-Interpretation choices (the paper gives no layer sizes; see design/protocol.md):
+Interpretation choices (the paper gives no layer sizes; see docs/protocol.md):
 - every encoder conv, the last one included, is followed by a ReLU, so f >= 0;
 - h_cls and h_a are stacks of 1x1 convs (256-256-A and 64-1) with ReLUs between them and no
   activation on the output;

@@ -1,6 +1,9 @@
-"""The bonus interface: what the trainer knows of an exploration bonus.
+"""The bonus interface: what an agent family's trainer knows of an exploration bonus.
 
-A bonus owns its networks, optimiser and input statistics. The trainer calls, per rollout:
+A bonus owns its networks, optimiser and input statistics. Its class declares, before any instance
+exists, what it needs of a run: :attr:`Bonus.agents` (the agent families it works with),
+:attr:`Bonus.needs_input_stats`, :attr:`Bonus.uses_positions`, :meth:`Bonus.uses_rgb` and its own config
+checks, :meth:`Bonus.check_config`. The trainer calls, per rollout:
 
 1. :meth:`Bonus.score` once, after the rollout: compute whatever the bonus stores per sample (the code
    z of part-rnd, from the IDM as it was during the rollout), return the raw bonus b_t (T, N) scored
@@ -9,15 +12,24 @@ A bonus owns its networks, optimiser and input statistics. The trainer calls, pe
 2. :meth:`Bonus.update` for every PPO minibatch of every epoch, after the PPO step on that same
    minibatch (Algorithm 1), with the flat indices ``t * N + n`` of the minibatch.
 
+Then :meth:`Bonus.diagnostics` once, for the logs; :meth:`Bonus.modules`, :meth:`Bonus.state_dict` and
+:meth:`Bonus.load_state_dict` for precision, parameter counts and checkpoints; :meth:`Bonus.update_parts`
+for ``partaware bench`` only.
+
 Scaling the bonus (dividing by the running std of the intrinsic return) is NOT the bonus's job: the
 trainer does it once, so every variant is scaled the same way.
+
+What the studies call on frames outside a rollout is a separate, optional interface:
+:class:`partaware.bonus.frames.FrameBonus`. A bonus of one's own is registered with :func:`register`
+(re-exported by :mod:`partaware.bonus.registry`), from a module that ``--plugin`` imports.
 """
 
 from __future__ import annotations
 
+import re
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 import torch
 
@@ -49,14 +61,35 @@ class Transitions(Protocol):
     def next_frames(self) -> torch.Tensor: ...
 
 
-class Bonus(ABC):
-    #: registry name, e.g. "rnd"
+#: one optimisation step on the samples ``index`` (flat t*N+n) of a scored rollout, returning detached metrics
+Step = Callable[[Transitions, torch.Tensor], dict[str, torch.Tensor]]
+
+
+class OwnsState:
+    """What owns networks and learned state, for precision, parameter counts and checkpoints: a bonus, and the
+    parts it is composed of (:class:`partaware.bonus.extra_input.ExtraInput`). Nothing, by default."""
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        """Networks by name, for checkpoints and parameter counts."""
+        return {}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        pass
+
+
+class Bonus(OwnsState, ABC):
+    """An exploration bonus as an agent family's trainer drives it (see the module's docstring for the order
+    of the calls). Only :meth:`score` is required; every other hook has a default that does nothing."""
+
+    # -- what the class declares, read before an instance exists -------------------------------
+    #: registry name, e.g. "rnd" (set by :func:`register`)
     name: str = ""
 
-    def __init__(self, cfg: TrainConfig, num_actions: int, device: torch.device):
-        self.cfg = cfg
-        self.num_actions = num_actions
-        self.device = device
+    #: the agent families whose trainer can drive this bonus (``partaware.agents.<family>``)
+    agents: ClassVar[frozenset[str]] = frozenset({"ppo"})
 
     #: whether the random-agent phase should feed :meth:`init_stats` (False: skip the phase)
     needs_input_stats: bool = True
@@ -70,6 +103,22 @@ class Bonus(ABC):
     def uses_rgb(cls, cfg: TrainConfig) -> bool:
         """Whether this bonus, so configured, reads ``rollout.rgb`` (the env must then provide RGB)."""
         return False
+
+    @classmethod
+    def check_config(cls, cfg: TrainConfig) -> None:
+        """Refuse, with one :class:`~partaware.errors.ConfigError` line, settings this bonus cannot train with
+        (``--bonus fixed-feature-rnd`` without ``--fixed-encoder``, say); called before a run starts."""
+
+    @classmethod
+    def check_files(cls, cfg: TrainConfig) -> None:
+        """Refuse, in one line, a file that a new run of this bonus would read (a pretrained encoder, say), before
+        any run directory is touched. Not called on resume: a resumed run has what it read in its checkpoint."""
+
+    # -- what the trainer calls ------------------------------------------------------------------
+    def __init__(self, cfg: TrainConfig, num_actions: int, device: torch.device):
+        self.cfg = cfg
+        self.num_actions = num_actions
+        self.device = device
 
     def init_stats(
         self, next_frames: torch.Tensor, rgb: torch.Tensor | None, positions: torch.Tensor | None = None
@@ -85,50 +134,15 @@ class Bonus(ABC):
         """One optimisation step on the samples ``index`` (flat t*N+n). Returns detached metrics."""
         return {}
 
-    def update_parts(self) -> dict[str, tuple[Callable[[Transitions, torch.Tensor], dict[str, torch.Tensor]], float]]:
+    def update_parts(self) -> dict[str, tuple[Step, float]]:
         """The optimisation steps :meth:`update` is made of, by name, each with the share of a minibatch
         it trains on: ``{"rnd": (predictor_step, 0.25), ...}``. ``step(rollout, index)`` trains on exactly
         the samples ``index``. For measurements (``partaware bench``); training goes through ``update``."""
         return {}
 
-    # -- frames outside a rollout (studies: novelty, stability) ------------------------------------
-    # The same networks, statistics and losses as in training, on batches of transitions that no rollout
-    # produced. ``frames`` is the newest gray frame of s_{t+1}, (B, 1, 84, 84) uint8; ``extra`` the
-    # bonus's extra input for those states (the code z, alpha or f): from :meth:`extra_input`, or any
-    # tensor of the same shape (a study's oracle code). A bonus of transitions (ICM) also needs
-    # ``prev_frames``, the newest gray frame of s_t, and ``actions``, a_t (B,); the others ignore them.
-    def extra_input(self, idm_frames: torch.Tensor) -> torch.Tensor | None:
-        """The extra input for states whose IDM view is ``idm_frames`` (B, C, H, W) uint8, from the
-        bonus's current IDM; None for a bonus without one."""
-        return None
-
-    def observe_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any) -> None:
-        """Fold the states into the input statistics."""
-
-    def score_frames(self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any) -> torch.Tensor:
-        """The raw bonus of each state (B,), no gradient."""
-        return torch.zeros(frames.shape[0], device=frames.device)
-
-    def train_frames(
-        self, frames: torch.Tensor, extra: torch.Tensor | None = None, **transition: Any
-    ) -> dict[str, float]:
-        """One optimiser step of the bonus's learner on all of the states; returns its losses, the one it
-        minimises under ``"loss"``."""
-        return {}
-
     def diagnostics(self, rollout: Transitions) -> dict[str, float]:
         """Per-update extras for the logs (after all updates of the rollout)."""
         return {}
-
-    def modules(self) -> dict[str, torch.nn.Module]:
-        """Networks by name, for checkpoints and parameter counts."""
-        return {}
-
-    def state_dict(self) -> dict[str, Any]:
-        return {}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        pass
 
 
 class NoBonus(Bonus):
@@ -141,19 +155,32 @@ class NoBonus(Bonus):
         return torch.zeros(rollout.actions.shape, device=rollout.actions.device)
 
 
-#: name -> bonus class; filled by :func:`register` as the bonus modules are imported
+#: name -> bonus class; filled by :func:`register` as the bonus modules (and plugins) are imported
 REGISTRY: dict[str, type[Bonus]] = {"none": NoBonus}
 
+#: what a bonus name may hold: it names run directories (runs/<game>-<bonus>-s<seed>) and flags
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 
-def register(name: str) -> Callable[[type[Bonus]], type[Bonus]]:
+
+def register(name: str, *, replace: bool = False) -> Callable[[type[Bonus]], type[Bonus]]:
     """Class decorator: make a :class:`Bonus` subclass available to ``--bonus name``.
 
     A user's own bonus registers the same way (``from partaware.bonus.registry import register``) and
-    is then built by the unchanged trainer."""
+    is then built by the unchanged trainer. A name already taken by another class is refused unless
+    ``replace=True`` (a notebook cell that defines the class again); registering the same class again
+    changes nothing."""
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
+        raise ValueError(f"bonus name {name!r}: use letters, digits, '.', '_' and '-' (it names run directories)")
 
     def deco(cls: type[Bonus]) -> type[Bonus]:
-        if name in REGISTRY:
-            raise ValueError(f"bonus {name!r} registered twice")
+        if not (isinstance(cls, type) and issubclass(cls, Bonus)):
+            raise TypeError(f"register({name!r}) decorates a subclass of partaware.bonus.base.Bonus, not {cls!r}")
+        taken = REGISTRY.get(name)
+        if taken is not None and taken is not cls and not replace:
+            raise ValueError(
+                f"bonus {name!r} registered twice: {taken.__module__}.{taken.__qualname__} has the name; "
+                f"pass register({name!r}, replace=True) to replace it"
+            )
         cls.name = name
         REGISTRY[name] = cls
         return cls

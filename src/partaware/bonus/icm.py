@@ -29,7 +29,7 @@ from ..config import TrainConfig
 from ..nets.layers import as_conv_input, pass_size, use_channels_last
 from ..nets.optim import guarded_step
 from ..nets.precision import compute_region
-from .base import Bonus, Transitions, register
+from .base import Bonus, Step, Transitions, register
 
 #: samples per pass (CPU, GPU) when scoring and when training; see agent.networks.pass_size
 ICM_CHUNK = (256, 2048)
@@ -131,10 +131,16 @@ class ICMBonus(Bonus):
         guarded_step(self.optimizer, self.net.parameters(), {"icm_loss": totals["icm_loss"]})
         return totals
 
-    def update_parts(self):
+    def update_parts(self) -> dict[str, tuple[Step, float]]:
         return {"icm": (self.icm_step, self.cfg.update_proportion)}
 
-    # -- frames outside a rollout ------------------------------------------------------------------
+    # -- frames outside a rollout (partaware.bonus.frames.FrameBonus) --------------------------------
+    def extra_input(self, idm_frames: torch.Tensor) -> None:
+        return None  # ICM sees the frames alone
+
+    def observe_frames(self, frames, extra=None, **transition: Any) -> None:
+        pass  # phi sees raw pixels: no input statistics
+
     def _transition(self, prev_frames: torch.Tensor | None, actions: torch.Tensor | None) -> None:
         if prev_frames is None or actions is None:
             raise ValueError("icm scores transitions: pass prev_frames (s_t) and actions (a_t) too")

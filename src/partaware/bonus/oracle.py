@@ -14,27 +14,49 @@ from __future__ import annotations
 
 import torch
 
-from .attention import oracle_code
+from ..config import TrainConfig
+from ..envs import reports_positions
+from ..errors import ConfigError
+from .attention import MAP_SIDE, oracle_code
 from .base import Transitions, register
-from .part_rnd import ExtraInputRND
+from .extra_input import ExtraInput
+from .rnd import RNDBonus
 
 
-@register("oracle-rnd")
-class OracleRNDBonus(ExtraInputRND):
-    """RND on (s_{t+1}, z*_{t+1}), z* the one-hot code of the agent's true cell."""
+class OracleCell(ExtraInput):
+    """z*: the one-hot code of the agent's true cell, from the positions the env reports."""
 
-    uses_positions = True
+    shape = (1, MAP_SIDE, MAP_SIDE)
 
-    def init_stats(
-        self, next_frames: torch.Tensor, rgb: torch.Tensor | None, positions: torch.Tensor | None = None
-    ) -> None:
-        super().init_stats(next_frames, rgb)
-        self.code_norm.update(oracle_code(self._need_positions(positions)))
+    @classmethod
+    def check_config(cls, cfg: TrainConfig) -> None:
+        if not reports_positions(cfg):
+            raise ConfigError(
+                "--bonus oracle-rnd reads the agent's true position: train on SpriteMaze, or an ALE game with "
+                "--env-backend ram (Seaquest, Qbert, Zaxxon, Hero, MontezumaRevenge)"
+            )
 
-    def prepare(self, rollout: Transitions) -> None:
-        self.codes = oracle_code(self._need_positions(rollout.positions).flatten(0, 1))
+    def __init__(self, cfg: TrainConfig, num_actions: int, device: torch.device):
+        super().__init__(cfg, num_actions, device)
+        self.fusion = cfg.code_fusion
+
+    def init_codes(
+        self, next_frames: torch.Tensor, rgb: torch.Tensor | None, positions: torch.Tensor | None
+    ) -> torch.Tensor:
+        return oracle_code(self._need_positions(positions))
+
+    def rollout_codes(self, rollout: Transitions) -> torch.Tensor:
+        return oracle_code(self._need_positions(rollout.positions).flatten(0, 1))
 
     def _need_positions(self, positions: torch.Tensor | None) -> torch.Tensor:
         if positions is None:
             raise ValueError("oracle-rnd needs the agent's positions (rollout.positions, init_stats(positions=))")
         return positions
+
+
+@register("oracle-rnd")
+class OracleRNDBonus(RNDBonus):
+    """RND on (s_{t+1}, z*_{t+1}), z* the one-hot code of the agent's true cell."""
+
+    uses_positions = True
+    source = OracleCell
