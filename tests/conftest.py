@@ -1,9 +1,11 @@
-"""Shared fixtures: a fast, seedable fake vector env with saveable state, and tiny configs."""
+"""Shared fixtures: a fast, seedable fake vector env with saveable state, and the tiny run (as a config or as
+CLI flags)."""
 
 from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -17,16 +19,18 @@ torch.set_num_threads(1)
 class FakeVecEnv:
     """A VecEnv stand-in: a bright 4x4 block that the actions move over a noisy 84x84 background.
 
-    Rewards of 1 when the block reaches the right edge; episodes end there or after ``max_len`` steps.
-    Deterministic under ``reset(seed)``; ``get_state``/``set_state`` make it resumable bit for bit.
+    A raw reward of 3 when the block reaches the right edge; episodes end there or after ``max_len`` steps.
+    Blocks start at a row and a column drawn from ``spawn`` (low, high). Deterministic under
+    ``reset(seed)``; ``get_state``/``set_state`` make it resumable bit for bit.
     """
 
     num_actions = 5
     provides_rgb = True
 
-    def __init__(self, num_envs: int, max_len: int = 40):
+    def __init__(self, num_envs: int, max_len: int = 40, spawn: tuple[int, int] = (10, 70)):
         self.num_envs = num_envs
         self.max_len = max_len
+        self.spawn = spawn
         self.background = np.random.default_rng(0).integers(0, 60, (84, 84), dtype=np.uint8)
         self.rng = np.random.default_rng(0)
         self.pos = np.zeros((num_envs, 2), dtype=np.int64)
@@ -42,7 +46,7 @@ class FakeVecEnv:
 
     def reset(self, seed: int) -> np.ndarray:
         self.rng = np.random.default_rng(seed)
-        self.pos = self.rng.integers(10, 70, (self.num_envs, 2))
+        self.pos = self.rng.integers(*self.spawn, (self.num_envs, 2))
         self.t[:] = 0
         self.stack[:] = 0
         self.stack[:, -1] = self._frame()
@@ -63,7 +67,7 @@ class FakeVecEnv:
         if done.any():
             info["final_obs"] = self.stack.copy()
             idx = np.flatnonzero(done)
-            self.pos[idx] = self.rng.integers(10, 70, (len(idx), 2))
+            self.pos[idx] = self.rng.integers(*self.spawn, (len(idx), 2))
             self.t[idx] = 0
             self.stack[idx] = 0
             self.stack[idx, -1] = self._frame()[idx]
@@ -101,22 +105,50 @@ def fake_env_cls():
     return FakeVecEnv
 
 
+#: The tiny run the tests train, in seconds on a CPU: 4 envs x 16 steps, two minibatches, one epoch, one
+#: random-agent rollout, no progress bar. :func:`tiny_config` and :func:`tiny_flags` both start from it.
+TINY_RUN: dict[str, Any] = {
+    "num_envs": 4,
+    "num_steps": 16,
+    "num_minibatches": 2,
+    "update_epochs": 1,
+    "obs_norm_init_iters": 1,
+    "progress": False,
+}
+
+
 def tiny_config(tmp_path: Path, **changes) -> TrainConfig:
+    """A resolved config of the tiny run (two epochs, three updates of Seaquest, a checkpoint each) in
+    ``tmp_path/run``, with ``changes`` on top."""
     base = TrainConfig(
-        game="Seaquest",
-        bonus="rnd",
-        num_envs=4,
-        num_steps=16,
-        num_minibatches=2,
-        update_epochs=2,
-        total_steps=4 * 16 * 3,
-        obs_norm_init_iters=1,
-        run_dir=str(tmp_path / "run"),
-        progress=False,
-        checkpoint_every=1,
-        seed=3,
+        **{
+            **TINY_RUN,
+            "game": "Seaquest",
+            "bonus": "rnd",
+            "update_epochs": 2,
+            "total_steps": 4 * 16 * 3,
+            "run_dir": str(tmp_path / "run"),
+            "checkpoint_every": 1,
+            "seed": 3,
+        }
     )
     return resolve(dataclasses.replace(base, **changes))
+
+
+def tiny_flags(**changes: Any) -> list[str]:
+    """:data:`TINY_RUN` with ``changes`` (field name -> value) on top, as ``partaware train`` flags; a change
+    to None leaves that setting out (the CLI's default then). A plain function, not a fixture, so that
+    module-level flag lists and parametrize tables can use it."""
+    out: list[str] = []
+    for name, value in {**TINY_RUN, **changes}.items():
+        flag = "--" + name.replace("_", "-")
+        if value is None:
+            continue
+        if isinstance(value, bool):
+            out.append(flag if value else "--no-" + flag[2:])
+        else:
+            out += [flag, str(value)]
+    return out
 
 
 @pytest.fixture

@@ -1,5 +1,6 @@
 """Exploration coverage: distinct position cells (and rooms) visited, logged by the trainer, resumed."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -64,11 +65,11 @@ def test_reset_after_obs_init_starts_the_learner_at_the_start(tiny_cfg):
     cfg = tiny_cfg(game="SpriteMaze", bonus="rnd", reset_after_obs_init=True, obs_norm_init_iters=2)
     tr = Trainer(cfg, env=SpriteMazeVecEnv(cfg.num_envs))
     tr.init_observation_stats()
-    assert (tr.env.positions() == 0).all() and (tr.episodes.lengths == 0).all()
+    assert (tr.env.positions().position == 0).all() and (tr.episodes.lengths == 0).all()
     cfg = tiny_cfg(game="SpriteMaze", bonus="rnd", reset_after_obs_init=False, obs_norm_init_iters=2)
-    tr = Trainer(cfg, env=SpriteMazeVecEnv(cfg.num_envs))
+    tr = Trainer(dataclasses.replace(cfg, run_dir=cfg.run_dir + "-continued"), env=SpriteMazeVecEnv(cfg.num_envs))
     tr.init_observation_stats()
-    assert (tr.env.positions() != 0).any()
+    assert (tr.env.positions().position != 0).any()
 
 
 def test_visit_counts_count_each_reached_state_once_and_new_episode_starts():

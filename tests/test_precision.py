@@ -1,4 +1,4 @@
-"""Mixed precision (issue 15): the flag reaches every net, what is kept stays float32, and checkpoints move
+"""Mixed precision: the flag reaches every net, what is kept stays float32, and checkpoints move
 between precisions. Speed lives in `partaware bench --precision fp32 bf16`, equivalence in docs/results."""
 
 import dataclasses
@@ -8,6 +8,7 @@ import pytest
 import torch
 from torch import nn
 
+from conftest import tiny_flags
 from partaware.agents.ppo.trainer import Trainer
 from partaware.bonus.rnd import RNDNet
 from partaware.cli import main
@@ -15,7 +16,7 @@ from partaware.config import load_json
 from partaware.nets import precision as precision_mod
 from partaware.nets.precision import native_bf16, resolve_precision, use_precision
 
-#: layers that run in float32 in every precision (agent/precision.py says why)
+#: layers that run in float32 in every precision (nets/precision.py says why)
 FP32_LAYERS = {"actor", "critic_ext", "critic_int"}
 
 
@@ -73,7 +74,7 @@ def test_bf16_keeps_weights_moments_statistics_and_rewards_in_float32(tiny_cfg, 
     trainer.train()
     nets = [trainer.policy, *trainer.bonus.modules().values()]
     assert all(p.dtype == torch.float32 for net in nets for p in net.parameters())
-    optimisers = [trainer.optimizer, trainer.bonus.optimizer, trainer.bonus.idm_optimizer]
+    optimisers = [trainer.optimizer, trainer.bonus.optimizer, trainer.bonus.extra.optimizer]  # policy, RND, IDM
     moments = [v for opt in optimisers for state in opt.state.values() for v in state.values() if v.dim() > 0]
     assert moments and all(v.dtype == torch.float32 for v in moments)
     stats = [v for v in trainer.bonus.obs_norm.state_dict().values() if torch.is_tensor(v) and v.is_floating_point()]
@@ -88,15 +89,16 @@ def test_bf16_keeps_weights_moments_statistics_and_rewards_in_float32(tiny_cfg, 
 @pytest.mark.parametrize("first, then", [("bf16", "fp32"), ("fp32", "bf16")])
 def test_a_checkpoint_of_one_precision_resumes_in_the_other(tmp_path, first, then):
     run = tmp_path / "run"
-    common = ["--game", "SpriteMaze", "--bonus", "part-rnd", "--idm-input", "gray84", "--num-envs", "4"]
-    common += ["--num-steps", "16", "--obs-norm-init-iters", "1", "--no-progress", "--run-dir", str(run)]
+    common = [*tiny_flags(game="SpriteMaze", bonus="part-rnd", idm_input="gray84"), "--run-dir", str(run)]
     assert main(["train", *common, "--total-steps", "64", "--precision", first]) == 0
     assert json.loads((run / "config.json").read_text())["precision"] == first
     assert main(["train", "--resume", str(run), "--total-steps", "128", "--precision", then]) == 0
     rows = [json.loads(line) for line in open(run / "metrics.jsonl")]
     assert [r["global_step"] for r in rows] == [64, 128]
+    saved = json.loads((run / "config.json").read_text())  # it says how the run last ran
+    assert saved["precision"] == then and saved["total_steps"] == 128
     resumed = Trainer(dataclasses.replace(load_json(run / "config.json"), precision=then), resume=True)
-    assert resumed.policy.precision == then and resumed.bonus.idm.precision == then
+    assert resumed.policy.precision == then and resumed.bonus.modules()["idm"].precision == then
     assert resumed.iteration == 2
 
 

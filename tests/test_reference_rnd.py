@@ -1,4 +1,4 @@
-"""Issue 11: the trainer is reference RND (openai/random-network-distillation): one update's losses
+"""The trainer is reference RND (openai/random-network-distillation): one update's losses
 computed by hand in numpy, no advantage normalisation and no gradient clipping by default, the reference
 policy network, minibatches of whole envs, and one preset per game whatever its spelling."""
 
@@ -35,7 +35,7 @@ def _scored_trainer(cfg, fake_env_cls):
     tr = Trainer(cfg, env=fake_env_cls(cfg.num_envs))
     tr.init_observation_stats()
     tr.collect_rollout()
-    tr.rollout.int_rewards[:] = tr.int_scaler(tr.bonus.score(tr.rollout))
+    tr.score_bonus()
     return tr
 
 

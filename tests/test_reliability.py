@@ -14,38 +14,22 @@ from pathlib import Path
 import pytest
 import torch
 
+from conftest import tiny_flags
 from partaware.agents.ppo.trainer import NonFiniteError, Trainer
 from partaware.checkpoint import checkpoint_paths, load_file
 from partaware.cli import main
 
 TIMING = {"sps", "rollout_sps"}  # wall-clock fields: the only ones allowed to differ
-RUN = [
-    "--game",
-    "SpriteMaze",
-    "--bonus",
-    "rnd",
-    "--num-envs",
-    "4",
-    "--num-steps",
-    "16",
-    "--num-minibatches",
-    "2",
-    "--update-epochs",
-    "2",
-    "--obs-norm-init-iters",
-    "1",
-    "--max-episode-steps",
-    "40",
-    "--checkpoint-every",
-    "1",
-    "--keep-checkpoints",
-    "2",
-    "--torch-threads",
-    "1",
-    "--no-progress",
-    "--seed",
-    "0",
-]
+RUN = tiny_flags(
+    game="SpriteMaze",
+    bonus="rnd",
+    update_epochs=2,
+    max_episode_steps=40,
+    checkpoint_every=1,
+    keep_checkpoints=2,
+    torch_threads=1,
+    seed=0,
+)
 
 
 def _cli(*args: str) -> list[str]:
@@ -211,7 +195,7 @@ def test_non_finite_policy_and_loss_name_the_quantity(tiny_cfg, fake_env_cls):
 
 
 def test_nan_right_after_a_good_checkpoint_keeps_it_and_resume_continues_from_it(tmp_path, capsys, monkeypatch):
-    """Issue 16: the NaN stop used to overwrite the good checkpoint of the same update with NaN weights."""
+    """The NaN stop must not overwrite the good checkpoint of the same update with NaN weights."""
     run = tmp_path / "run"
     assert main(["train", *RUN, "--total-steps", str(4 * 16 * 2), "--run-dir", str(run)]) == 0
     good = checkpoint_paths(run)[-1]

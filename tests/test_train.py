@@ -50,13 +50,15 @@ def test_bonus_reaches_the_loss_through_the_loop(tiny_cfg, fake_env_cls):
 
 
 def test_rewards_clipped_for_learner_raw_for_scores(tiny_cfg, fake_env_cls):
-    tr = _trainer(tiny_cfg(num_steps=64, total_steps=256), fake_env_cls)
+    # Blocks start a few pixels from the right edge, so episodes often end on a raw reward of 3.
+    cfg = tiny_cfg(num_steps=64, total_steps=256)
+    tr = Trainer(cfg, env=fake_env_cls(cfg.num_envs, spawn=(70, 78)))
     tr.train()
-    assert tr.rollout.ext_rewards.abs().max() <= 1.0
+    learner = tr.rollout.ext_rewards
+    assert learner.max() == 1.0 and learner.min() >= 0.0  # the learner saw the 3s, clipped to 1
     episodes = [json.loads(l) for l in open(tr.run_dir / "episodes.jsonl")]
-    assert episodes, "the fake env ends episodes every <= 40 steps"
     returns = {e["return"] for e in episodes}
-    assert any(r % 3 == 0 and r > 0 for r in returns) or returns == {0.0}  # raw score units of 3
+    assert 3.0 in returns and returns <= {0.0, 3.0}  # the scores are raw: one reward of 3, or none
 
 
 def test_run_directory_contents(tiny_cfg, fake_env_cls):
@@ -137,3 +139,20 @@ def test_random_agent_phase_feeds_statistics_then_resets_or_hands_over(tiny_cfg,
         assert (tr.episodes.lengths == 0).all()
     else:  # every env is mid-episode, and the learner continues it
         assert (tr.episodes.lengths > 0).all()
+
+
+def test_train_is_the_random_agent_phase_then_one_iterate_per_update(tiny_cfg, fake_env_cls, tmp_path):
+    looped = _trainer(tiny_cfg(run_dir=str(tmp_path / "looped")), fake_env_cls)
+    last = looped.train()
+    stepped = _trainer(tiny_cfg(run_dir=str(tmp_path / "stepped")), fake_env_cls)
+    stepped.init_observation_stats()
+    rows = [stepped.iterate() for _ in range(stepped.cfg.num_iterations)]
+    stepped.logger.close()
+    assert [r["iteration"] for r in rows] == [1, 2, 3] and rows[-1]["global_step"] == stepped.cfg.total_steps
+    assert [r["loss/pg_loss"] for r in rows][-1] == last["loss/pg_loss"]
+    for a, b in zip(looped.policy.parameters(), stepped.policy.parameters()):
+        assert torch.equal(a, b)
+    assert set(last["seconds"]) == {"rollout", "bonus", "advantages", "optimise", "record"}
+    assert all(t >= 0 for t in last["seconds"].values())
+    logged = [json.loads(line) for line in open(tmp_path / "looped" / "metrics.jsonl")]
+    assert "seconds" not in logged[-1]  # wall-clock phases are returned, never logged

@@ -230,7 +230,7 @@ VISITS_FILE = "visits.json"
 
 
 class VisitCounts:
-    """How often the agent was in each place: counts per (room, row, col) bin (issue 12).
+    """How often the agent was in each place: counts per (room, row, col) bin.
 
     :class:`Coverage` answers "how many distinct cells so far"; a heatmap of where the agent goes (the
     paper's Fig. 14 activity areas) needs how often, at a finer grid. Positions come from the env's step
@@ -304,10 +304,3 @@ class VisitCounts:
         visits = cls(state["bin_size"], state["extent"])
         visits.load_state_dict(state)
         return visits
-
-    @classmethod
-    def for_env(cls, env: Any) -> VisitCounts:
-        """Bins that fit ``env``'s positions: one per maze cell for SpriteMaze (``maze_size``), 2x2
-        observation pixels (a 42x42 grid) for the 84x84 screen of an ALE game."""
-        maze = getattr(env, "maze_size", None)
-        return cls(1.0, float(maze)) if maze else cls(2.0, 84.0)

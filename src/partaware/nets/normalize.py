@@ -2,7 +2,7 @@
 
 - :class:`RunningMeanStd`: parallel-merge (Chan et al.) mean/variance over batches, float64.
 - :class:`RewardForwardFilter`: the discounted intrinsic return, run over the TIME axis and never
-  reset at episode ends (cleanrl issue 360 ran it over envs).
+  reset at episode ends (an early CleanRL RND script ran it over the envs axis).
 - :class:`ObsNormalizer`: per-pixel whitening of RND inputs, clipped to [-clip, clip] (Section V-E).
 """
 

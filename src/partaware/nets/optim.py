@@ -1,5 +1,5 @@
-"""One optimiser step that never applies a non-finite update (issue 16: a NaN step used to be applied
-before the check fired, and the weights of the next checkpoint were lost)."""
+"""One optimiser step that never applies a non-finite update: the loss and the gradients are checked before
+the step, so a NaN step is never applied and the last good checkpoint keeps good weights."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Mixed precision (issue 15): bfloat16 autocast for the convolutions and linear layers of every net,
+"""Mixed precision: bfloat16 autocast for the convolutions and linear layers of every net,
 float32 for everything that is kept or accumulated.
 
 What runs in bf16 (``--precision bf16``): the bodies of the policy, of RND's target and predictor, of
@@ -14,7 +14,7 @@ construction and not by autocast's op lists:
   mantissa and make ties in the top-n code (Eq. 13) common, and bf16 values would put a rounding error
   of ~0.4% into every advantage.
 
-What was measured rather than assumed is in the README (Mixed precision).
+What was measured rather than assumed is in the docs/performance.md (Mixed precision).
 """
 
 from __future__ import annotations

@@ -1,11 +1,15 @@
 """The training loop, top to bottom in the order of Algorithm 1 of the paper.
 
-    for each rollout:
-        for each step: a_t ~ pi(s_t); s_{t+1}, r_t ~ env            (1. rollout)
-        z_{t+1} from the IDM, b_t = bonus(s_{t+1}, z_{t+1})           (2. bonus)
-        advantages: episodic extrinsic GAE, non-episodic intrinsic    (3. advantages)
+    for each rollout:                                                 (Trainer.iterate)
+        for each step: a_t ~ pi(s_t); s_{t+1}, r_t ~ env            (1. collect_rollout)
+        z_{t+1} from the IDM, b_t = bonus(s_{t+1}, z_{t+1})           (2. score_bonus)
+        advantages: episodic extrinsic GAE, non-episodic intrinsic    (3. compute_batch)
         for each epoch and minibatch: PPO step, then bonus step       (4. optimise)
-        log, checkpoint                                               (5. record)
+        log, checkpoint                                               (5. _record; train saves)
+
+``Trainer.train`` runs the random-agent phase that initialises the observation statistics (Section
+V-E), then ``iterate`` until the budget is spent. What is not PPO's (the run directory, provenance,
+the stop request, the RNG state) lives in :mod:`partaware.run`, shared with every agent family.
 
 Algorithm 1 scores b_t inside the step loop. The policy, IDM, predictor and normalisers are all
 frozen during a rollout, so scoring the whole rollout in one batch right after it gives the same
@@ -14,190 +18,69 @@ numbers for less time; ``Bonus.score`` does that, and stores z_{t+1} as the bonu
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
-import platform
-import random
-import signal
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from ... import __version__
 from ...bonus.registry import make_bonus, needs_rgb
 from ...checkpoint import checkpoint_paths, load_latest, pack_numpy, save_checkpoint, unpack_numpy
-from ...config import RESUME_OVERRIDES, TrainConfig, save_json
-from ...envs import VecEnv, make_env
+from ...config import TrainConfig, save_json
+from ...envs import HasGeometry, ReportsPositions, SavesState, VecEnv, geometry_of, make_env
 from ...errors import CheckpointError, ConfigError, NonFiniteError
 from ...fileio import write_text_atomic
 from ...metrics import VISITS_FILE, Coverage, EpisodeTracker, RunLogger, VisitCounts
 from ...nets.layers import use_channels_last
 from ...nets.normalize import IntrinsicRewardScaler
 from ...nets.precision import resolve_precision, use_precision
+from ...run import prepare_config
+from ...run.device import resolve_device
+from ...run.provenance import library_versions
+from ...run.resume import check_compatible
+from ...run.rng import rng_state, seed_everything, set_rng_state
+from ...run.rundir import check_new_run_dir, start_run_dir, write_run_files
+from ...run.signals import StopRequest
 from .advantages import gae
 from .learner import act, ppo_step
 from .policy import PolicyNet
 from .storage import Batch, Rollout, minibatches
 
-#: 2: reference RND's policy network (issue 11); checkpoints of format 1 do not fit it
+#: 2: reference RND's policy network; checkpoints of format 1 do not fit it
 CHECKPOINT_FORMAT = 2
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
-
-
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
-
-
-def library_versions() -> dict[str, Any]:
-    import ale_py
-    import gymnasium
-
-    return {
-        "partaware": __version__,
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "numpy": np.__version__,
-        "gymnasium": gymnasium.__version__,
-        "ale_py": ale_py.__version__,
-        "platform": platform.platform(),
-        **provenance(),
-    }
-
-
-def provenance() -> dict[str, Any]:
-    """What else made a run (issue 13): the git commit of the code and whether its tree was dirty (None
-    without git or outside a checkout), the command line, the GPU, CUDA and cuDNN (None without them), and
-    every installed package as name==version."""
-    import subprocess
-    from importlib import metadata
-
-    def git(*args: str) -> str | None:
-        try:
-            done = subprocess.run(
-                ["git", *args], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=10, check=True
-            )
-        except (OSError, subprocess.SubprocessError):
-            return None
-        return done.stdout
-
-    commit = git("rev-parse", "HEAD")
-    status = git("status", "--porcelain", "--untracked-files=no") if commit else None
-    cuda = torch.cuda.is_available()
-    packages = {(d.metadata["Name"] or "?", d.version) for d in metadata.distributions()}
-    return {
-        "git_commit": commit.strip() if commit else None,
-        "git_dirty": None if status is None else bool(status.strip()),
-        "command": list(sys.argv),
-        "gpu": torch.cuda.get_device_name(0) if cuda else None,
-        "cuda": torch.version.cuda if cuda else None,
-        "cudnn": torch.backends.cudnn.version() if cuda and torch.backends.cudnn.is_available() else None,
-        "packages": sorted(f"{name}=={version}" for name, version in packages),
-    }
-
-
-def rng_state() -> dict[str, Any]:
-    name, key, pos, has_gauss, cached = np.random.get_state()
-    # NumPy's key array is stored as a tensor so the checkpoint loads with weights_only=True.
-    state = {
-        "python": random.getstate(),
-        "torch": torch.get_rng_state(),
-        "numpy": {
-            "name": name,
-            "key": torch.from_numpy(key.astype(np.int64)),
-            "pos": int(pos),
-            "has_gauss": int(has_gauss),
-            "cached_gaussian": float(cached),
-        },
-    }
-    if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
-
-
-def set_rng_state(state: dict[str, Any]) -> None:
-    random.setstate(state["python"])
-    npy = state["numpy"]
-    np.random.set_state(
-        (npy["name"], npy["key"].numpy().astype(np.uint32), npy["pos"], npy["has_gauss"], npy["cached_gaussian"])
-    )
-    torch.set_rng_state(state["torch"])
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
-
-
-class _StopRequest:
-    """SIGTERM/SIGINT set a flag; the loop checkpoints at the end of the update and exits cleanly."""
-
-    def __init__(self) -> None:
-        self.signal: int | None = None
-        self._previous: dict[int, Any] = {}
-
-    def __enter__(self) -> _StopRequest:
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            try:
-                self._previous[sig] = signal.signal(sig, self._handle)
-            except ValueError:  # not the main thread: leave signals alone
-                pass
-        return self
-
-    def _handle(self, signum: int, frame: Any) -> None:
-        if self.signal is not None:  # a second signal: stop now
-            raise KeyboardInterrupt
-        self.signal = signum
-
-    def __exit__(self, *exc: Any) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
 
 
 class Trainer:
     """PPO (+ bonus) on a vector env. All learner state is an attribute, and :meth:`state_dict`
-    gathers every piece of it for checkpoints."""
+    gathers every piece of it for checkpoints.
 
-    def __init__(self, cfg: TrainConfig, env: VecEnv | None = None, resume: bool = False):
+    ``cfg`` goes through :func:`partaware.run.prepare_config` (presets, validation, the bonus's checks), as on
+    every entry path. A new run refuses a run directory that exists and is not empty, unless ``overwrite``
+    (which replaces a run directory, and nothing else) or ``resume`` (which continues the run from its newest
+    good checkpoint, or starts it afresh when it has none yet).
+    """
+
+    def __init__(self, cfg: TrainConfig, env: VecEnv | None = None, resume: bool = False, overwrite: bool = False):
+        if resume and overwrite:
+            raise ConfigError("resume continues the run in its directory, overwrite replaces it: pass one")
+        cfg = prepare_config(cfg, new_run=not resume)
         self.device = resolve_device(cfg.device)
         # auto becomes what it picked here, so config.json (and a resumed run) say which precision ran
         cfg = dataclasses.replace(cfg, precision=resolve_precision(cfg.precision, self.device))
         self.cfg = cfg
         self.run_dir = Path(cfg.run_dir)
+        if not resume:  # refused before anything is built; deleted (overwrite) only once all of it is
+            check_new_run_dir(self.run_dir, overwrite)
         if cfg.torch_threads:
             torch.set_num_threads(cfg.torch_threads)
         seed_everything(cfg.seed)
-
-        self.with_rgb = needs_rgb(cfg)
-        self.env = env if env is not None else make_env(cfg, with_rgb=self.with_rgb)
-        if self.with_rgb and not self.env.provides_rgb:
-            raise ValueError(f"bonus {cfg.bonus} needs RGB frames but the environment provides none")
-        self.num_actions = self.env.num_actions
-
-        self.policy = use_channels_last(PolicyNet(self.num_actions).to(self.device), cfg.channels_last)
-        use_precision(self.policy, cfg.precision)
-        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
-        self.bonus = make_bonus(cfg, self.num_actions, self.device)
-        self.int_scaler = IntrinsicRewardScaler(cfg.int_gamma, cfg.num_envs, self.device)
-        self.episodes = EpisodeTracker(cfg.num_envs)
-        self.coverage = Coverage(getattr(self.env, "position_cell_px", 1.0), getattr(self.env, "has_rooms", None))
-        self.visits = VisitCounts.for_env(self.env)
-        # The oracle control reads where the agent truly is; only SpriteMaze and the RAM backend know.
-        if self.bonus.uses_positions and not hasattr(self.env, "frame_positions"):
-            raise ConfigError(
-                f"--bonus {cfg.bonus} reads the agent's position, which this environment does not report: "
-                "train on SpriteMaze, or an ALE game with --env-backend ram"
-            )
-        self.rollout = Rollout.allocate(
-            cfg.num_steps, cfg.num_envs, self.with_rgb, self.device, with_positions=self.bonus.uses_positions
-        )
+        self._build(env)
         self.iteration = 0
         self.global_step = 0
         self.stats_initialised = False
@@ -205,20 +88,12 @@ class Trainer:
         #: the signal that stopped :meth:`train` early (the run is resumable), or None
         self.stopped_by: int | None = None
 
-        resume_state = None
-        if resume and checkpoint_paths(self.run_dir):
-            resume_state, path = load_latest(self.run_dir, map_location=self.device)
-            self._check_compatible(resume_state, path)
-        elif resume:  # killed before its first checkpoint: nothing to keep, start it again
-            print(
-                f"partaware: warning: no checkpoint in {self.run_dir} yet; starting the run from the beginning",
-                file=sys.stderr,
-            )
+        resume_state, path = self._latest_checkpoint() if resume else (None, None)
         if resume_state is None:
-            self.run_dir.mkdir(parents=True, exist_ok=True)
+            start_run_dir(self.run_dir, overwrite, restart=resume)
+            write_run_files(self.run_dir, cfg, self.env.settings(), library_versions())
+        else:  # what the run now runs with: a larger budget, another device or precision
             save_json(cfg, self.run_dir / "config.json")
-            write_text_atomic(self.run_dir / "env.json", json.dumps(self.env.settings(), indent=2, default=str) + "\n")
-            write_text_atomic(self.run_dir / "versions.json", json.dumps(library_versions(), indent=2) + "\n")
         self.logger = RunLogger(
             self.run_dir,
             resume=None
@@ -233,30 +108,55 @@ class Trainer:
         else:
             self.obs = self._to_device(self.env.reset(seed=cfg.seed))
 
+    def _build(self, env: VecEnv | None) -> None:
+        """The environment, the policy and its optimiser, the bonus, and the buffers and trackers of the loop,
+        in this order (the seeded torch generator draws the policy's weights, then the bonus's)."""
+        cfg = self.cfg
+        self.with_rgb = needs_rgb(cfg)
+        self.env = env if env is not None else make_env(cfg, with_rgb=self.with_rgb)
+        if self.with_rgb and not self.env.provides_rgb:
+            raise ValueError(f"bonus {cfg.bonus} needs RGB frames but the environment provides none")
+        self.num_actions = int(self.env.num_actions)  # a numpy integer (gymnasium's Discrete.n) would not load back
+
+        self.policy = use_channels_last(PolicyNet(self.num_actions).to(self.device), cfg.channels_last)
+        use_precision(self.policy, cfg.precision)
+        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
+        self.bonus = make_bonus(cfg, self.num_actions, self.device)
+        self.int_scaler = IntrinsicRewardScaler(cfg.int_gamma, cfg.num_envs, self.device)
+        self.episodes = EpisodeTracker(cfg.num_envs)
+        geometry = geometry_of(self.env)
+        declared = isinstance(self.env, HasGeometry)  # else Coverage learns from the infos whether rooms exist
+        self.coverage = Coverage(geometry.coverage_cell, geometry.has_rooms) if declared else Coverage()
+        self.visits = VisitCounts(geometry.visit_bin, geometry.extent)
+        # The oracle control reads where the agent truly is; only SpriteMaze and the RAM backend know.
+        if self.bonus.uses_positions and not isinstance(self.env, ReportsPositions):
+            raise ConfigError(
+                f"--bonus {cfg.bonus} reads the agent's position, which this environment does not report: "
+                "train on SpriteMaze, or an ALE game with --env-backend ram"
+            )
+        self.rollout = Rollout.allocate(
+            cfg.num_steps, cfg.num_envs, self.with_rgb, self.device, with_positions=self.bonus.uses_positions
+        )
+
+    def _latest_checkpoint(self) -> tuple[dict[str, Any] | None, Path | None]:
+        """The newest good checkpoint of the run and its path, checked against this run; (None, None) when the
+        run was stopped before its first one (then it starts again: there is nothing to keep)."""
+        if not checkpoint_paths(self.run_dir):
+            print(
+                f"partaware: warning: no checkpoint in {self.run_dir} yet; starting the run from the beginning",
+                file=sys.stderr,
+            )
+            return None, None
+        state, path = load_latest(self.run_dir, map_location=self.device)
+        check_compatible(state, path, checkpoint_format=CHECKPOINT_FORMAT, identity=self.identity(), cfg=self.cfg)
+        return state, path
+
     # ------------------------------------------------------------------------------------------
     def _to_device(self, array: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(array)).to(self.device, non_blocking=True)
 
     def _rgb(self) -> torch.Tensor:
         return self._to_device(self.env.rgb())
-
-    def _check_compatible(self, state: dict[str, Any], path: Path) -> None:
-        """The checkpoint must come from this very run's settings: its identity, then every setting that
-        shapes what is learned (a checkpoint of another --code-fusion would fail deep in load_state_dict)."""
-        if state.get("format") != CHECKPOINT_FORMAT:
-            raise CheckpointError(
-                f"{path}: checkpoint format {state.get('format')!r}, this version reads {CHECKPOINT_FORMAT}"
-            )
-        saved = state.get("identity", {})
-        for key, value in self.identity().items():
-            if saved.get(key) != value:
-                raise CheckpointError(f"{path} was written for {key}={saved.get(key)!r}, this run has {key}={value!r}")
-        saved_cfg = state.get("config", {})
-        for key, value in self.cfg.to_dict().items():
-            if key in RESUME_OVERRIDES or key in ("run_dir", "fixed_encoder"):
-                continue
-            if key in saved_cfg and saved_cfg[key] != value:
-                raise CheckpointError(f"{path} was written for {key}={saved_cfg[key]!r}, this run has {key}={value!r}")
 
     def identity(self) -> dict[str, Any]:
         """What a checkpoint must agree with to be resumed here."""
@@ -268,15 +168,17 @@ class Trainer:
         }
 
     # -- 0. observation statistics from a random agent (Section V-E) ----------------------------
-    def init_observation_stats(self, stop: _StopRequest | None = None) -> None:
+    def init_observation_stats(self, stop: StopRequest | None = None) -> None:
         """Step a uniform random agent for ``obs_norm_init_iters`` rollouts' worth of steps and fold its
         s_{t+1} into the bonus's input statistics, a block of frames at a time (exact merges, so the
         block size only bounds memory).
 
-        As in reference RND the learner then continues the very episodes the random agent was playing:
-        no reset (resetting 128 ALE envs alone costs as long as ~30,000 random steps). An episode that
-        began under the random agent is logged with its whole raw score when it ends; episodes that
-        ended during this phase are not the learner's and are not logged.
+        Then, by default (``reset_after_obs_init``), every env is reset, so the learner's episodes start at
+        the game's start as in reference RND, whose first rollout step resets every env
+        (ppo_agent.py:418-420); episodes that ended during this phase are not the learner's and are not
+        logged. With ``reset_after_obs_init=False`` the learner continues the very episodes the random agent
+        was playing (no reset: resetting 128 ALE envs alone costs as long as ~30,000 random steps), and an
+        episode that began under the random agent is logged with its whole raw score when it ends.
         """
         cfg = self.cfg
         steps = cfg.obs_norm_init_iters * cfg.num_steps
@@ -360,6 +262,16 @@ class Trainer:
             ro.rgb[cfg.num_steps] = self._rgb()
         return finished
 
+    # -- 2. bonus ----------------------------------------------------------------------------
+    def score_bonus(self) -> torch.Tensor:
+        """b_t from (s_{t+1}, z_{t+1}) for the whole rollout, scaled once here for every bonus variant into
+        ``rollout.int_rewards``; returns the raw bonus."""
+        raw_bonus = self.bonus.score(self.rollout)
+        if not torch.isfinite(raw_bonus).all():
+            raise NonFiniteError(f"bonus is non-finite at step {self.global_step}")
+        self.rollout.int_rewards[:] = self.int_scaler(raw_bonus)
+        return raw_bonus
+
     # -- 3. advantages ------------------------------------------------------------------------
     @torch.no_grad()
     def compute_batch(self) -> Batch:
@@ -396,7 +308,7 @@ class Trainer:
                 cfg.batch_size, cfg.num_minibatches, self.device, order=cfg.minibatch_order, num_envs=cfg.num_envs
             ):
                 mb = batch[mb_index]
-                try:  # each step checks its loss and gradients before it is applied (agent.optim)
+                try:  # each step checks its loss and gradients before it is applied (nets.optim)
                     terms = ppo_step(self.policy, self.optimizer, mb, cfg)
                     terms.update(self.bonus.update(self.rollout, mb.index))  # same minibatch (Algorithm 1)
                 except NonFiniteError as exc:
@@ -412,77 +324,92 @@ class Trainer:
                 break
         return {f"loss/{k}": sums[k] / counts[k] for k in sums}
 
-    # -- the loop -----------------------------------------------------------------------------
+    # -- one iteration, and the loop -----------------------------------------------------------
+    def iterate(self) -> dict[str, Any]:
+        """One iteration of Algorithm 1: rollout, bonus, advantages, optimise, record. Returns the metrics row
+        it logged (a line of metrics.jsonl) and, under ``seconds``, not logged, the wall time of each phase
+        (``rollout``, ``bonus``, ``advantages``, ``optimise``, ``record``; on a GPU a phase's time includes
+        whatever earlier work it waited for)."""
+        start = time.perf_counter()
+        finished = self.collect_rollout()  # 1. a_t ~ pi(s_t); s_{t+1}, r_t ~ env
+        rollout_end = time.perf_counter()
+        raw_bonus = self.score_bonus()  # 2. b_t from (s_{t+1}, z_{t+1})
+        bonus_end = time.perf_counter()
+        batch = self.compute_batch()  # 3. A = ext_coef * A_ext + int_coef * A_int
+        advantages_end = time.perf_counter()
+        losses = self.optimise(batch)  # 4. per epoch and minibatch: PPO, then the bonus on the same samples
+        self.iteration += 1
+        optimise_end = time.perf_counter()
+        row = self._record(finished, raw_bonus, losses, optimise_end - start, rollout_end - start)  # 5.
+        seconds = {
+            "rollout": rollout_end - start,
+            "bonus": bonus_end - rollout_end,
+            "advantages": advantages_end - bonus_end,
+            "optimise": optimise_end - advantages_end,
+            "record": time.perf_counter() - optimise_end,
+        }
+        return {**row, "seconds": seconds}
+
     def train(self) -> dict[str, Any]:
         """Run to total_steps, or until SIGTERM/SIGINT (then :attr:`stopped_by` holds the signal and the run
-        is resumable). Returns the last metrics row."""
+        is resumable): the random-agent phase once, then :meth:`iterate` with a checkpoint every
+        ``checkpoint_every`` iterations and at the end. Returns what the last :meth:`iterate` returned."""
         cfg = self.cfg
-        last_row: dict[str, Any] = {}
-        bar = None
-        finished_cleanly = False
-        try:
-            with _StopRequest() as stop:
-                if not self.stats_initialised:
-                    self.init_observation_stats(stop)
-                    if stop.signal is not None:  # nothing learned yet: --resume starts the run afresh
-                        self.stopped_by = stop.signal
-                        finished_cleanly = True
-                        return last_row
-                if cfg.progress:
-                    from tqdm import tqdm
-
-                    bar = tqdm(
-                        total=cfg.num_iterations * cfg.batch_size,
-                        initial=self.global_step,
-                        unit="step",
-                        dynamic_ncols=True,
-                        desc=f"{cfg.game} {cfg.bonus}",
-                    )
+        row: dict[str, Any] = {}
+        with self._closing_run(), StopRequest() as stop:
+            if not self.stats_initialised:
+                self.init_observation_stats(stop)
+                if stop.signal is not None:  # nothing learned yet: a resume starts the run afresh
+                    self.stopped_by = stop.signal
+                    return row
+            with self._progress_bar() as bar:
                 while self.iteration < cfg.num_iterations:
-                    start = time.perf_counter()
-                    # 1. Rollout: a_t ~ pi(s_t), s_{t+1}, r_t ~ env.
-                    finished = self.collect_rollout()
-                    rollout_time = time.perf_counter() - start
-                    # 2. Bonus b_t from (s_{t+1}, z_{t+1}), scaled once here for every bonus variant.
-                    raw_bonus = self.bonus.score(self.rollout)
-                    if not torch.isfinite(raw_bonus).all():
-                        raise NonFiniteError(f"bonus is non-finite at step {self.global_step}")
-                    self.rollout.int_rewards[:] = self.int_scaler(raw_bonus)
-                    # 3. Advantages: A = ext_coef * A_ext + int_coef * A_int.
-                    batch = self.compute_batch()
-                    # 4. Optimise: per epoch and minibatch, PPO then the bonus on the same samples.
-                    losses = self.optimise(batch)
-                    self.iteration += 1
-                    # 5. Record.
-                    elapsed = time.perf_counter() - start
-                    last_row = self._record(finished, raw_bonus, losses, elapsed, rollout_time)
+                    row = self.iterate()
                     if bar is not None:
                         bar.update(cfg.batch_size)
-                        bar.set_postfix(sps=f"{last_row['sps']:.0f}", ret100=f"{self.episodes.mean_recent:.1f}")
+                        bar.set_postfix(sps=f"{row['sps']:.0f}", ret100=f"{self.episodes.mean_recent:.1f}")
                     if self.iteration % cfg.checkpoint_every == 0 or self.iteration == cfg.num_iterations:
                         self.save()
                     if stop.signal is not None:
                         self.save()
                         self.stopped_by = stop.signal
                         break
+        return row
+
+    @contextlib.contextmanager
+    def _closing_run(self) -> Iterator[None]:
+        """Close the logger when the loop ends. On a non-finite value, the state at the failure goes to its
+        own debug-*.pt file first (the failing step was not applied, nets.optim.guarded_step), so the last
+        good checkpoint stays the one a resume picks."""
+        finished_cleanly = False
+        try:
+            yield
             finished_cleanly = True
         except NonFiniteError:
-            # The failing step was not applied (agent.optim.guarded_step); the state at the failure goes to
-            # its own debug-*.pt file, so the last good checkpoint stays the one --resume picks.
             try:
                 self.save(debug=True)
             except OSError as exc:
                 print(f"partaware: warning: the debug checkpoint could not be written: {exc}", file=sys.stderr)
             raise
         finally:
-            if bar is not None:
-                bar.close()
             try:
                 self.logger.close()
             except OSError:
                 if finished_cleanly:  # else the error already on its way out says what went wrong
                     raise
-        return last_row
+
+    @contextlib.contextmanager
+    def _progress_bar(self) -> Iterator[Any]:
+        """A bar over the run's whole budget (None without ``progress``), closed when the loop ends."""
+        cfg = self.cfg
+        if not cfg.progress:
+            yield None
+            return
+        from tqdm import tqdm
+
+        total, desc = cfg.num_iterations * cfg.batch_size, f"{cfg.game} {cfg.bonus}"
+        with tqdm(total=total, initial=self.global_step, unit="step", dynamic_ncols=True, desc=desc) as bar:
+            yield bar
 
     def _record(
         self,
@@ -519,7 +446,7 @@ class Trainer:
 
     # -- checkpoints --------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        env_state = pack_numpy(self.env.get_state()) if hasattr(self.env, "get_state") else None
+        env_state = pack_numpy(self.env.get_state()) if isinstance(self.env, SavesState) else None
         self.logger.flush()
         return {
             "format": CHECKPOINT_FORMAT,
@@ -552,7 +479,7 @@ class Trainer:
         if "visits" in state:  # checkpoints written before visit counts existed have none
             self.visits.load_state_dict(state["visits"])
         self.episodes.load_state_dict(state["episodes"])
-        if state["env_state"] is not None and hasattr(self.env, "set_state"):
+        if state["env_state"] is not None and isinstance(self.env, SavesState):
             self.env.set_state(unpack_numpy(state["env_state"]))
             self.obs = state["obs"].to(self.device)
         else:

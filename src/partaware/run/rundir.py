@@ -1,10 +1,12 @@
-"""What a run directory is, and the only way one is ever deleted (``train --overwrite``).
+"""What a run directory is, how a run claims one, and the only way one is ever deleted (``overwrite``).
 
 A directory is recognised as a partaware run directory when it holds a ``config.json`` that reads as a
 training config and nothing but the entries a run writes (:data:`RUN_ENTRIES`, plus their temporary
-``*.tmp`` siblings). ``--overwrite`` removes only such a directory, and never the current directory, one
-of its parents, the home directory or a filesystem root: a folder with anything else in it (a user's
-notes, other runs) is refused, and nothing is touched.
+``*.tmp`` siblings). A new run starts only in a missing or empty directory, or, asked to overwrite
+(``train --overwrite``, ``overwrite=True`` in Python), in a run directory it replaces. ``overwrite`` removes
+only such a directory, and never the current directory, one of its parents, the home directory or a
+filesystem root: a folder with anything else in it (a user's notes, other runs) is refused, and nothing is
+touched.
 """
 
 from __future__ import annotations
@@ -12,9 +14,12 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
-from . import checks
-from .errors import ConfigError
+from .. import checks
+from ..config import TrainConfig, save_json
+from ..errors import ConfigError
+from ..fileio import write_text_atomic
 
 #: Everything a training run (and the commands that read it) writes into its directory.
 RUN_ENTRIES = frozenset(
@@ -102,6 +107,28 @@ def check_new_run_dir(run_dir: Path, overwrite: bool) -> None:
         if not overwrite:
             raise ConfigError(
                 f"run directory {run_dir} already exists; pass --resume {run_dir} to continue it "
-                "or --overwrite to replace it"
+                "or --overwrite to replace it (in Python: resume=True or overwrite=True)"
             )
         check_replaceable(run_dir)
+
+
+def start_run_dir(run_dir: Path, overwrite: bool, *, restart: bool = False) -> None:
+    """Claim ``run_dir`` for a new run: checked as :func:`check_new_run_dir` does (again, so no caller can
+    skip it), the old run deleted when ``overwrite``, the directory created. ``restart``: the run in
+    ``run_dir`` was stopped before its first checkpoint and starts again where it is (its files are
+    rewritten, nothing else is touched)."""
+    run_dir = Path(run_dir)
+    if not restart:
+        check_new_run_dir(run_dir, overwrite)
+        if overwrite:
+            remove_run_dir(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+
+def write_run_files(run_dir: Path, cfg: TrainConfig, env_settings: dict[str, Any], versions: dict[str, Any]) -> None:
+    """The three files a new run writes first: ``config.json`` (the resolved config), ``env.json`` (the
+    environment's own settings) and ``versions.json`` (what made the run)."""
+    run_dir = Path(run_dir)
+    save_json(cfg, run_dir / "config.json")
+    write_text_atomic(run_dir / "env.json", json.dumps(env_settings, indent=2, default=str) + "\n")
+    write_text_atomic(run_dir / "versions.json", json.dumps(versions, indent=2) + "\n")

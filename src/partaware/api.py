@@ -1,0 +1,44 @@
+"""The Python entry to partaware: what a script or a notebook needs to train, resume and extend a run.
+
+    from partaware.api import TrainConfig, train
+
+    cfg = TrainConfig(game="SpriteMaze", bonus="part-rnd", total_steps=100_000, run_dir="runs/maze")
+    row = train(cfg)                                                  # the last metrics row
+    row = train(dataclasses.replace(cfg, total_steps=200_000), resume=True)
+
+Every path here prepares its config as the CLI does (:func:`prepare_config`: the paper's presets filled in,
+every value validated, the bonus checked), and refuses an existing run directory unless asked to resume it
+or to overwrite it. :class:`Trainer` gives the loop one iteration at a time (:meth:`Trainer.iterate`);
+:func:`register` adds a bonus (``@register("my-bonus", replace=True)`` re-registers one on purpose, as a
+notebook cell run twice does); :func:`make_env` builds the environment a config names.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .agents.ppo.trainer import Trainer
+from .bonus.registry import register
+from .config import TrainConfig
+from .envs import make_env
+from .run import prepare_config
+
+__all__ = ["TrainConfig", "Trainer", "prepare_config", "register", "make_env", "train"]
+
+
+def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False) -> dict[str, Any]:
+    """Train the run ``cfg`` describes to its budget (``cfg.total_steps``) and return its last metrics row.
+
+    ``resume``: continue the run in ``cfg.run_dir`` from its newest good checkpoint; ``cfg`` must be the
+    run's own config but for the settings a resume may change (:data:`partaware.config.RESUME_OVERRIDES`:
+    a larger ``total_steps``, the device, the precision, ...), which the run's config.json then records.
+    ``overwrite``: replace an existing run directory (only a run directory: a folder with anything else in
+    it is refused). Without either an existing, non-empty run directory raises
+    :class:`~partaware.errors.ConfigError`. A SIGTERM or SIGINT stops the run resumably at the end of
+    an update (the returned row is then that update's). The environments are closed at the end.
+    """
+    trainer = Trainer(cfg, resume=resume, overwrite=overwrite)
+    try:
+        return trainer.train()
+    finally:
+        trainer.env.close()

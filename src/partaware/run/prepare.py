@@ -1,0 +1,29 @@
+"""The one way a config becomes runnable, on every entry path (the CLI, the Python API, sweep and compare
+trials, the studies that train): the paper's presets filled in, every value checked, the bonus and the env
+checked, all before a run directory is touched."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from ..bonus import registry
+from ..config import TrainConfig, resolve, validate
+from ..envs import check_env
+
+
+def prepare_config(cfg: TrainConfig, *, new_run: bool = True) -> TrainConfig:
+    """``cfg`` with the Section V-E preset's values filled in (gamma_E, gamma_I, entropy; the default run
+    directory) and plugin files named by absolute path (so a resume or ``eval`` from another folder finds them),
+    checked by :func:`partaware.config.validate`, by the bonus registry (the bonus exists, its plugins import,
+    its own settings hold and, for a ``new_run``, the files it reads are what they claim) and by the env's kind
+    (the game or the user's env spec can be made). Raises a one-line
+    :class:`~partaware.errors.UserError`. Preparing a prepared config returns an equal one."""
+    cfg = resolve(cfg)
+    plugins = [str(Path(spec).absolute()) if spec.endswith(".py") else spec for spec in cfg.plugins]
+    if plugins != list(cfg.plugins):
+        cfg = dataclasses.replace(cfg, plugins=plugins)
+    validate(cfg)
+    registry.check_config(cfg, new_run=new_run)
+    check_env(cfg)
+    return cfg
