@@ -17,14 +17,11 @@ from pathlib import Path
 import pytest
 import torch
 
+from conftest import tiny_flags
 from partaware.checkpoint import checkpoint_paths, load_file
 from partaware.cli import main
 
-MAZE = [
-    "--game", "SpriteMaze", "--num-envs", "4", "--num-steps", "16", "--num-minibatches", "2",
-    "--update-epochs", "1", "--obs-norm-init-iters", "1", "--max-episode-steps", "40",
-    "--checkpoint-every", "1", "--no-progress", "--torch-threads", "1",
-]  # fmt: skip
+MAZE = tiny_flags(game="SpriteMaze", max_episode_steps=40, checkpoint_every=1, torch_threads=1)
 PART = ["--bonus", "part-rnd", "--idm-input", "gray84"]
 
 

@@ -7,21 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from conftest import tiny_flags
 from partaware.cli import main
 
-TINY = [
-    "--num-envs",
-    "2",
-    "--num-steps",
-    "8",
-    "--num-minibatches",
-    "2",
-    "--total-steps",
-    "16",
-    "--obs-norm-init-iters",
-    "0",
-    "--no-progress",
-]
+TINY = tiny_flags(num_envs=2, num_steps=8, update_epochs=None, total_steps=16, obs_norm_init_iters=0)
 
 
 def _snapshot(root: Path) -> dict[str, float]:
@@ -34,7 +23,7 @@ BAD = [
     (["--learning-rate", "-1e-4"], "--learning-rate must be > 0"),
     (["--idm-lr", "0"], "--idm-lr must be > 0"),
     (["--num-envs", "0"], "--num-envs must be >= 1"),
-    (["--bonus", "magic"], "invalid choice"),
+    (["--bonus", "magic"], "unknown bonus 'magic'; registered:"),
     (["--code-n", "0"], "--code-n must be >= 1"),
     (["--sticky-action-prob", "1.5"], "--sticky-action-prob"),
     (["--total-steps", "many"], "invalid int value"),
@@ -78,6 +67,18 @@ def test_resume_of_a_non_run_dir_and_changed_flags_are_refused(tmp_path, capsys)
     assert code == 2 and "--learning-rate" in err
 
 
+def test_resume_takes_its_own_run_dir_and_refuses_another(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    assert main(["train", "--run-dir", str(run_dir), *TINY, "--no-progress"]) == 0
+    code = main(["train", "--resume", str(run_dir), "--run-dir", str(tmp_path / "elsewhere")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "drop --run-dir" in err[0]
+    assert not (tmp_path / "elsewhere").exists()
+    # the same directory named twice is no conflict: the run continues to a larger budget
+    code = main(["train", "--resume", str(run_dir), "--run-dir", str(run_dir), "--total-steps", "32", "--no-progress"])
+    assert code == 0
+
+
 def test_unwritable_parent_is_refused(tmp_path, capsys):
     if os.geteuid() == 0:
         pytest.skip("root can write anywhere")
@@ -108,3 +109,61 @@ def test_help_explains_every_flag():
     ):
         assert flag in out, flag
     assert "gamma_E" in out and "default" in out
+
+
+# -- the CLI package ----------------------------------------------------------------------------------------
+def _commands() -> list[str]:
+    import argparse
+
+    from partaware.cli import build_parser
+
+    (sub,) = [a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    return sorted(sub.choices)
+
+
+def test_every_command_is_there_and_its_help_runs(capsys):
+    commands = _commands()
+    assert set(commands) >= {"train", "eval", "idm-accuracy", "heatmap", "report", "attention", "pretrain-idm"}
+    assert set(commands) >= {"novelty", "stability", "compare", "sweep", "bench"}
+    for command in commands:
+        with pytest.raises(SystemExit) as info:
+            main([command, "--help"])
+        out = capsys.readouterr().out
+        assert info.value.code == 0, command
+        assert out.startswith(f"usage: partaware {command}"), (command, out[:200])
+
+
+def test_the_cli_is_a_package_that_nothing_else_imports():
+    import ast
+
+    import partaware
+    import partaware.cli
+
+    assert hasattr(partaware.cli, "__path__")  # a package: one module per group of commands
+    root = Path(partaware.__file__).parent
+    importers = []
+    for path in root.rglob("*.py"):
+        if path.is_relative_to(root / "cli"):
+            continue
+        package = ".".join(("partaware", *path.relative_to(root).parent.parts))
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = package.rsplit(".", node.level - 1)[0] if node.level else ""
+                module = ".".join(p for p in (base, node.module or "") if p)
+                names = [module, *(f"{module}.{alias.name}" for alias in node.names)]
+            else:
+                continue
+            if any(n == "partaware.cli" or n.startswith("partaware.cli.") for n in names):
+                importers.append(str(path.relative_to(root)))
+    assert importers == []
+
+
+def test_plugin_is_repeatable_and_fills_the_config_field():
+    from partaware.cli import build_parser
+    from partaware.cli.parsing import given_fields
+
+    args = build_parser().parse_args(["train", "--plugin", "my_bonuses", "--plugin", "extra/count.py"])
+    assert given_fields(args) == {"plugins": ["my_bonuses", "extra/count.py"]}
+    assert "plugins" not in given_fields(build_parser().parse_args(["train"]))  # not given: the config's default

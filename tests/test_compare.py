@@ -10,13 +10,14 @@ from pathlib import Path
 
 import pytest
 
+from conftest import tiny_flags
 from partaware.cli import dispatch
 from partaware.cli import main as cli_main
 from partaware.config import TrainConfig, resolve, save_json
 from partaware.errors import UserError
 from partaware.studies import compare, sweep
 
-TINY_TRAIN = ["--num-steps", "16", "--num-minibatches", "2", "--update-epochs", "1", "--obs-norm-init-iters", "1"]
+TINY_TRAIN = tiny_flags(num_envs=None, progress=None)  # compare sets these two itself
 TINY = ["--game", "SpriteMaze", "--num-envs", "4", "--no-progress", *[f"--train-arg={a}" for a in TINY_TRAIN]]
 
 
@@ -212,7 +213,7 @@ def test_end_to_end_then_skip_finished(tmp_path, monkeypatch, capsys):
     def no_launch(*a, **k):
         raise AssertionError("Ray was started although every run is finished")
 
-    monkeypatch.setattr(sweep, "connect", no_launch)
+    monkeypatch.setattr(sweep.engine, "connect", no_launch)
     start = time.perf_counter()
     assert run_compare(argv) == 0
     assert time.perf_counter() - start < 10
@@ -268,7 +269,7 @@ def test_a_failing_run_reports_its_stderr_and_the_others_go_on(tmp_path, monkeyp
             return ["-c", "import sys; print('boom: bad things', file=sys.stderr); sys.exit(3)"]
         return ["-c", f"open({str(ran)!r}, 'a').write({trial.name!r})"]
 
-    monkeypatch.setattr(sweep, "child_args", fake_args)
+    monkeypatch.setattr(sweep.engine, "child_args", fake_args)
     argv = [*TINY, "--bonus", "rnd", "none", "--seeds", "1", "--total-steps", "64", "--max-retries", "1"]
     code = run_compare([*argv, "--out", str(out)])
     err = capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""`partaware sweep` (issue 13): the grid, presets and sweep files; bad input refused before anything starts;
+"""`partaware sweep`: the grid, presets and sweep files; bad input refused before anything starts;
 a real smoke sweep on local Ray with one trial SIGKILLed, retried and resumed from its checkpoint; a second
 invocation that runs nothing; provenance in versions.json; `train --config`."""
 
@@ -15,15 +15,15 @@ from pathlib import Path
 
 import pytest
 
+from conftest import tiny_flags
 from partaware.cli import build_parser
 from partaware.cli import main as cli_main
 from partaware.config import TrainConfig, resolve
 from partaware.errors import ConfigError
 from partaware.studies import sweep
 
-SRC = str(Path(sweep.__file__).resolve().parents[2])
-TINY_TRAIN = ["--num-envs", "4", "--num-steps", "16", "--num-minibatches", "2", "--update-epochs", "1"]
-TINY_TRAIN += ["--obs-norm-init-iters", "1", "--torch-threads", "1", "--no-progress"]
+SRC = str(Path(sweep.__file__).resolve().parents[3])  # src/ (sweep is a package: studies/sweep/)
+TINY_TRAIN = tiny_flags(torch_threads=1)
 
 
 def _snapshot(root: Path) -> dict[str, str]:
@@ -49,11 +49,22 @@ def test_parse_set_types_every_value_like_its_field():
         ("code_n=1.5", "not a valid int"),
         ("anneal_lr=maybe", "not a valid bool"),
         ("run_dir=x", "chooses --run-dir itself"),
+        ("plugins=a.py", "give each value with --plugin"),
         ("idm_lr", "FIELD=VALUE"),
         ("idm_lr=1e-4,", "empty value"),
     ):
         with pytest.raises(ConfigError, match=msg):
             sweep.parse_set(bad)
+
+
+def test_a_list_field_rebuilds_through_its_repeatable_flag():
+    from partaware.studies.sweep.children import train_flags
+
+    cfg = TrainConfig(plugins=["my_bonuses", "extra/count.py"])
+    flags = train_flags(cfg)
+    assert flags == ["--plugin", "my_bonuses", "--plugin", "extra/count.py"]
+    args = build_parser().parse_args(["train", *flags])
+    assert args.plugins == cfg.plugins
 
 
 def test_presets_have_the_papers_trials(tmp_path):
@@ -127,6 +138,7 @@ BAD = [
     ("cpus", ["--preset", "smoke", "--cpus-per-trial", "0"], "must be > 0"),
     ("seed axis via set", ["--preset", "smoke", "--set", "seed=1,2"], "use --seeds"),
     ("duplicate seeds", ["--preset", "smoke", "--seeds", "1", "1"], "more than once"),
+    ("unregistered bonus", ["--preset", "smoke", "--bonus", "magic"], "unknown bonus 'magic'; registered:"),
     ("another config's run dir", ["--preset", "smoke"], "trained with --num-envs 8"),
     ("sweep file key", ["--file", "s.toml"], "unknown keys ['trials']"),
 ]
@@ -209,7 +221,7 @@ def test_smoke_sweep_killed_trial_resumes_then_second_run_does_nothing(tmp_path)
     ]
     assert json.loads((out / "sweep.json").read_text())["trials"][1]["name"] == "SpriteMaze-rnd-s1"
 
-    # provenance of every run (issue 13)
+    # provenance of every run
     versions = json.loads((victim / "versions.json").read_text())
     assert "--run-dir" in versions["command"] and any(p.startswith("torch==") for p in versions["packages"])
     assert versions["git_commit"] is None or len(versions["git_commit"]) == 40

@@ -95,8 +95,6 @@ def _rate(fn, samples: int, repeats: int, device: torch.device) -> float:
 
 def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str, Any]:
     """Every figure for one bonus (runs in its own process)."""
-    from ..agents.ppo.learner import ppo_step
-    from ..agents.ppo.storage import minibatches
     from ..agents.ppo.trainer import Trainer
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -109,7 +107,6 @@ def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str,
             checkpoint_every=10**9,
         )
         trainer = Trainer(cfg)
-        dev = trainer.device
         out: dict[str, Any] = {"bonus": cfg.bonus, "idm_input": cfg.idm_input, "precision": trainer.cfg.precision}
         out["env_sps"] = _env_sps(trainer, max(8, cfg.num_steps // 2))
 
@@ -117,70 +114,83 @@ def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str,
         phase_peaks = _reset_peak_rss()
         start = time.perf_counter()
         trainer.init_observation_stats()
-        _sync(dev)
+        _sync(trainer.device)
         ran_init = init_iters and trainer.bonus.needs_input_stats  # ICM and none skip the phase
         out["obs_init_sps"] = init_iters * cfg.batch_size / (time.perf_counter() - start) if ran_init else None
         init_peak = _peak_rss_mib()
 
-        # Rollout: environment + policy + bonus scoring.
-        start = time.perf_counter()
-        trainer.collect_rollout()
-        raw = trainer.bonus.score(trainer.rollout)
-        _sync(dev)
-        out["rollout_sps"] = cfg.batch_size / (time.perf_counter() - start)
-        trainer.rollout.int_rewards[:] = trainer.int_scaler(raw)
-        batch = trainer.compute_batch()
-
-        # Updates in samples per second: PPO over one whole epoch of distinct minibatches (a single
-        # repeated minibatch stays warm in cache and reads optimistic), the bonus nets on one.
-        cut = minibatches(cfg.batch_size, cfg.num_minibatches, dev, order=cfg.minibatch_order, num_envs=cfg.num_envs)
-        epoch = [batch[i] for i in cut]
-
-        def ppo_epoch():
-            for part in epoch:
-                ppo_step(trainer.policy, trainer.optimizer, part, cfg)
-
-        out["ppo_samples_per_s"] = _rate(ppo_epoch, cfg.batch_size, 1, dev)
-        # The bonus's own optimisation steps (the RND predictor, the IDM), each on its share of one minibatch.
-        mb_index = epoch[0].index
-        part_rates: dict[str, tuple[float, float]] = {}
-        for name, (step, share) in trainer.bonus.update_parts().items():
-            keep = mb_index[: max(1, int(len(mb_index) * share))]
-            part_rates[name] = (
-                _rate(lambda step=step, keep=keep: step(trainer.rollout, keep), len(keep), 2, dev),
-                share,
-            )
-            out[f"{name}_samples_per_s"] = part_rates[name][0]
-
-        # The limit implied by the parts, per agent step.
-        t_step = 1.0 / out["rollout_sps"] + cfg.update_epochs / out["ppo_samples_per_s"]
-        for rate, share in part_rates.values():
-            t_step += cfg.update_epochs * share / rate
-        out["parts_limit_sps"] = 1.0 / t_step
-
-        # The real loop: one warm-up update (first-touch allocations), then ``iterations`` timed ones,
-        # each timed by the trainer itself from its rollout to its log row. The parts' own buffers (a
-        # whole epoch of minibatches) go first, so the peak below is the trainer's.
-        epoch.clear()
-        batch = None
-        trainer.iteration, trainer.global_step = 0, 0
-        if dev.type == "cuda":
-            torch.cuda.reset_peak_memory_stats(dev)
-        phase_peaks = _reset_peak_rss() and phase_peaks
-        trainer.train()
-        _sync(dev)
-        rows = read_jsonl(Path(cfg.run_dir) / METRICS_FILE)[1:]
-        out["full_loop_sps"] = len(rows) * cfg.batch_size / sum(cfg.batch_size / r["sps"] for r in rows)
-        out["full_over_limit"] = out["full_loop_sps"] / out["parts_limit_sps"]
-        # Peak host memory of a training run: the larger of its two phases (random-agent
-        # initialisation, then the loop), each measured from a reset of the kernel's counter. Without
-        # that counter, the whole benchmark's peak (an upper bound).
-        out["peak_host_mib"] = max(init_peak, _peak_rss_mib()) if phase_peaks else _peak_rss_mib()
-        out["peak_host_scope"] = "training phases" if phase_peaks else "whole benchmark process"
-        if dev.type == "cuda":
-            out["peak_gpu_mib"] = torch.cuda.max_memory_allocated(dev) / 2**20
+        out.update(_parts(trainer))
+        out.update(_full_loop(trainer, out["parts_limit_sps"], init_peak, phase_peaks))
         trainer.env.close()
         return out
+
+
+def _parts(trainer) -> dict[str, Any]:
+    """The parts of one iteration, each timed alone, and the limit they imply per agent step."""
+    from ..agents.ppo.learner import ppo_step
+    from ..agents.ppo.storage import minibatches
+
+    cfg, dev = trainer.cfg, trainer.device
+    out: dict[str, Any] = {}
+    # Rollout: environment + policy + bonus scoring (the first two phases of Trainer.iterate).
+    start = time.perf_counter()
+    trainer.collect_rollout()
+    trainer.score_bonus()
+    _sync(dev)
+    out["rollout_sps"] = cfg.batch_size / (time.perf_counter() - start)
+    batch = trainer.compute_batch()  # the third phase; the fourth, optimise, is timed in its parts below
+
+    # Updates in samples per second: PPO over one whole epoch of distinct minibatches (a single
+    # repeated minibatch stays warm in cache and reads optimistic), the bonus nets on one.
+    cut = minibatches(cfg.batch_size, cfg.num_minibatches, dev, order=cfg.minibatch_order, num_envs=cfg.num_envs)
+    epoch = [batch[i] for i in cut]
+
+    def ppo_epoch():
+        for part in epoch:
+            ppo_step(trainer.policy, trainer.optimizer, part, cfg)
+
+    out["ppo_samples_per_s"] = _rate(ppo_epoch, cfg.batch_size, 1, dev)
+    # The bonus's own optimisation steps (the RND predictor, the IDM), each on its share of one minibatch.
+    mb_index = epoch[0].index
+    part_rates: dict[str, tuple[float, float]] = {}
+    for name, (step, share) in trainer.bonus.update_parts().items():
+        keep = mb_index[: max(1, int(len(mb_index) * share))]
+        part_rates[name] = (
+            _rate(lambda step=step, keep=keep: step(trainer.rollout, keep), len(keep), 2, dev),
+            share,
+        )
+        out[f"{name}_samples_per_s"] = part_rates[name][0]
+
+    # The limit implied by the parts, per agent step.
+    t_step = 1.0 / out["rollout_sps"] + cfg.update_epochs / out["ppo_samples_per_s"]
+    for rate, share in part_rates.values():
+        t_step += cfg.update_epochs * share / rate
+    out["parts_limit_sps"] = 1.0 / t_step
+    return out  # the parts' own buffers (a whole epoch of minibatches) go with it, before the loop's peak
+
+
+def _full_loop(trainer, parts_limit_sps: float, init_peak: float, phase_peaks: bool) -> dict[str, Any]:
+    """The real loop: one warm-up update (first-touch allocations), then ``iterations`` timed ones, each timed
+    by the trainer itself from its rollout to its log row; and the run's peak memory."""
+    cfg, dev = trainer.cfg, trainer.device
+    out: dict[str, Any] = {}
+    trainer.iteration, trainer.global_step = 0, 0  # the parts' rollout does not count against the loop
+    if dev.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(dev)
+    phase_peaks = _reset_peak_rss() and phase_peaks
+    trainer.train()
+    _sync(dev)
+    rows = read_jsonl(Path(cfg.run_dir) / METRICS_FILE)[1:]
+    out["full_loop_sps"] = len(rows) * cfg.batch_size / sum(cfg.batch_size / r["sps"] for r in rows)
+    out["full_over_limit"] = out["full_loop_sps"] / parts_limit_sps
+    # Peak host memory of a training run: the larger of its two phases (random-agent
+    # initialisation, then the loop), each measured from a reset of the kernel's counter. Without
+    # that counter, the whole benchmark's peak (an upper bound).
+    out["peak_host_mib"] = max(init_peak, _peak_rss_mib()) if phase_peaks else _peak_rss_mib()
+    out["peak_host_scope"] = "training phases" if phase_peaks else "whole benchmark process"
+    if dev.type == "cuda":
+        out["peak_gpu_mib"] = torch.cuda.max_memory_allocated(dev) / 2**20
+    return out
 
 
 def _child(queue, cfg_dict: dict[str, Any], iterations: int, init_iters: int) -> None:
@@ -200,8 +210,8 @@ def run_bench(
 ) -> dict[str, Any]:
     """Every bonus (and IDM input) in every precision, each in its own process. Ratios: ``full_over_rnd``
     against rnd in the same precision, ``full_over_fp32`` against the same bonus in fp32."""
-    from ..agents.ppo.trainer import resolve_device
     from ..nets.precision import native_bf16
+    from ..run.device import resolve_device
 
     ctx = mp.get_context("spawn")
     results = []

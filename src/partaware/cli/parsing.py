@@ -1,0 +1,138 @@
+"""What every command's parser shares: the parser that reports a bad flag in one line, argparse types that
+check a value while parsing (before any work), and the ``train`` flags generated from
+:class:`~partaware.config.TrainConfig`'s fields."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import re
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from .. import checks
+from ..checks import flag
+from ..config import TrainConfig
+from ..errors import ConfigError, UsageError
+
+#: an argparse ``type``: text in, a checked value out, ArgumentTypeError for a bad one
+ArgType = Callable[[str], Any]
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (a :class:`UsageError`), not a usage dump and an exit."""
+
+    def __init__(self, *args: Any, **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        # Let "-1e-4" be read as a (bad) value, not as an unknown option, so validation can say why.
+        self._negative_number_matcher = re.compile(r"^-\d+$|^-\d*\.?\d+(e[-+]?\d+)?$")
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UsageError(message)
+
+
+# -- argparse types: every option of every command is checked while parsing, before any work -------------
+def checked(check: Any, name: str, *args: Any, convert: Any = str, type_name: str = "value") -> ArgType:
+    """An argparse type that converts the text, then runs a :mod:`partaware.checks` function on it."""
+
+    def parse(text: str) -> Any:
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"invalid {type_name} value: {text!r}") from None
+        try:
+            return check(name, value, *args)
+        except ConfigError as exc:
+            raise argparse.ArgumentTypeError(str(exc).removeprefix(flag(name) + " ")) from None
+
+    parse.__name__ = type_name
+    return parse
+
+
+def int_arg(name: str, low: int, high: int | None = None) -> ArgType:
+    return checked(checks.check_int, name, low, high, convert=int, type_name="int")
+
+
+def float_arg(name: str, low: float | None = None, high: float | None = None, low_open: bool = False) -> ArgType:
+    return checked(checks.check_float, name, low, high, low_open, convert=float, type_name="float")
+
+
+def seed_arg(name: str = "seed") -> ArgType:
+    return checked(checks.check_seed, name, convert=int, type_name="int")
+
+
+def device_arg(name: str = "device") -> ArgType:
+    return checked(checks.check_device, name)
+
+
+def out_file_arg(name: str, *suffixes: str) -> ArgType:
+    return checked(checks.check_output_file, name, suffixes)
+
+
+def out_dir_arg(name: str) -> ArgType:
+    return checked(checks.check_output_dir, name)
+
+
+def input_file_arg(name: str) -> ArgType:
+    return checked(checks.check_input_file, name)
+
+
+def game_arg(text: str) -> str:
+    from ..games import check_game
+
+    try:
+        check_game(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def existing_path(text: str) -> str:
+    if not Path(text).exists():
+        raise argparse.ArgumentTypeError(f"{text}: no such run directory or checkpoint file")
+    return text
+
+
+def add_progress_flag(p: argparse.ArgumentParser, what: str = "the progress bar") -> None:
+    p.add_argument("--no-progress", dest="progress", action="store_false", help=f"hide {what}")
+
+
+# -- the flags of `train`, one per TrainConfig field ---------------------------------------------------
+def _field_help(f: dataclasses.Field[Any]) -> str:
+    help_text = f.metadata.get("help", "")
+    if f.name == "bonus":  # the registry is the one list of bonuses, a plugin's among them
+        from ..bonus.registry import available
+
+        help_text += f": {', '.join(available())}, or one a --plugin registers"
+    if f.default is dataclasses.MISSING:  # a list, empty by default: one flag per item
+        return help_text + " (repeatable)"
+    if "default" not in help_text:  # a help text that explains its own default keeps it
+        help_text += f" (default: {f.default})"
+    return help_text
+
+
+def add_config_flags(parser: argparse.ArgumentParser) -> None:
+    """One flag per TrainConfig field. Nothing is filled in for a flag not given (``SUPPRESS``), so the
+    handler can tell what the user set (:func:`given_fields`). ``--plugin`` is repeatable and fills the
+    list field ``plugins``."""
+    for f in dataclasses.fields(TrainConfig):
+        type_name = str(f.type).split(" |")[0]
+        kw: dict[str, Any] = {"default": argparse.SUPPRESS, "dest": f.name, "help": _field_help(f)}
+        if type_name == "bool":
+            kw["action"] = argparse.BooleanOptionalAction
+        elif type_name.startswith(("list", "tuple")):
+            parser.add_argument(flag(f.name.removesuffix("s")), action="append", metavar="SPEC", **kw)
+            continue
+        else:
+            kw["type"] = {"int": int, "float": float}.get(type_name, str)
+            kw["metavar"] = type_name.upper()
+            if "choices" in f.metadata:
+                kw["choices"] = f.metadata["choices"]
+                kw["metavar"] = "{" + ",".join(f.metadata["choices"]) + "}"
+        parser.add_argument(flag(f.name), **kw)
+
+
+def given_fields(args: argparse.Namespace) -> dict[str, Any]:
+    """The TrainConfig fields the command line set (every other one was left out of ``args``)."""
+    return {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig) if hasattr(args, f.name)}

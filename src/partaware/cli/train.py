@@ -1,0 +1,125 @@
+"""``partaware train``: the flags of every TrainConfig field, and the one handler that starts, continues
+(``--resume``) or restarts (``--config``, ``--overwrite``) a run and says how it ended."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Any
+
+from ..config import TrainConfig, load_json
+from ..errors import ConfigError, UsageError
+from ..run import prepare_config
+from ..run.resume import resume_config
+from .parsing import Parser, add_config_flags, given_fields, input_file_arg
+
+_DESCRIPTION = (
+    "Train an agent. Writes a run directory with config.json, env.json, versions.json, metrics.jsonl, "
+    "episodes.jsonl, tb/ (TensorBoard) and checkpoints/."
+)
+
+
+def add_parser(sub: Any) -> None:
+    train = sub.add_parser(
+        "train",
+        help="train PPO, PPO+RND or the paper's method",
+        description=_DESCRIPTION,
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    _add_arguments(train)
+    train.set_defaults(handler=run_train)
+
+
+def standalone_parser() -> Parser:
+    """``train``'s flags on a parser of their own: the commands that pass flags on to their runs (compare's
+    --train-arg) read them with it, so a flag means exactly what it means to ``partaware train``."""
+    parser = Parser(prog="partaware train", description=_DESCRIPTION)
+    _add_arguments(parser)
+    return parser
+
+
+def _add_arguments(train: argparse.ArgumentParser) -> None:
+    train.add_argument(
+        "--resume", metavar="RUN_DIR", default=None, help="continue the run in RUN_DIR from its newest good checkpoint"
+    )
+    train.add_argument(
+        "--overwrite", action="store_true", help="delete an existing run directory first instead of refusing"
+    )
+    train.add_argument(
+        "--config",
+        metavar="FILE",
+        default=None,
+        type=input_file_arg("config"),
+        help="start a new run from a saved config.json; the flags given override its values",
+    )
+    add_config_flags(train)
+
+
+def _new_config(config_file: str | None, given: dict[str, Any]) -> TrainConfig:
+    """A new run's prepared config: the flags given, on top of a saved config.json (``--config``) if one is."""
+    if config_file is None:
+        return prepare_config(TrainConfig(**given))
+    try:
+        saved = load_json(config_file)
+    except ConfigError as exc:
+        raise UsageError(f"--config {exc}") from None
+    return prepare_config(dataclasses.replace(saved, **given))
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """Check everything, then train. The Trainer refuses an existing run directory unless --resume or
+    --overwrite, and deletes one (--overwrite) only once everything else is built."""
+    given = given_fields(args)
+    if args.resume is not None and args.config is not None:
+        raise UsageError("--resume continues a run with its own config.json; --config starts a new one: pass one")
+    if args.resume is not None:
+        cfg = resume_config(Path(args.resume), given)
+    else:
+        cfg = _new_config(args.config, given)
+    from ..agents.ppo.trainer import Trainer
+
+    trainer = Trainer(cfg, resume=args.resume is not None, overwrite=args.overwrite)
+    return _train_and_report(trainer, Path(cfg.run_dir))
+
+
+def _fail(text: str) -> int:
+    print(f"partaware: error: {text}", file=sys.stderr)
+    return 1
+
+
+def _train_and_report(trainer: Any, run_dir: Path) -> int:
+    """Train to the end and say in one line how it ended: done, stopped by a signal, or failed (exit 1)."""
+    from ..checkpoint import checkpoint_paths
+    from ..errors import NonFiniteError
+
+    try:
+        row = trainer.train()
+    except NonFiniteError as exc:
+        return _fail(
+            f"{exc}; the step was not applied, the state at the failure is in {run_dir}/checkpoints/debug-*.pt "
+            "and --resume continues from the last good checkpoint"
+        )
+    except OSError as exc:  # a full disk, a vanished directory: the last good checkpoint survives
+        good = checkpoint_paths(run_dir)
+        last = "last good checkpoint " + str(good[-1]) if good else "no checkpoint was written"
+        return _fail(f"writing the run failed: {exc.strerror or exc}; {last}")
+    if trainer.stopped_by is not None:
+        where = (
+            f"at step {trainer.global_step:,}"
+            if trainer.iteration
+            else "during the random-agent phase, before the first update (a resume starts it afresh)"
+        )
+        print(
+            f"partaware: stopped by signal {trainer.stopped_by} {where}; resume with: "
+            f"partaware train --resume {run_dir}",
+            file=sys.stderr,
+        )
+        return 128 + trainer.stopped_by
+    ret = row.get("return_mean_100")
+    print(
+        f"done: {trainer.global_step} steps, {trainer.iteration} updates, mean return of last 100 episodes "
+        f"{'n/a' if ret is None else f'{ret:.1f}'}; run directory {run_dir}"
+    )
+    return 0

@@ -1,0 +1,217 @@
+"""``partaware compare``: a budgeted multi-seed comparison of exploration bonuses.
+
+Every (bonus, seed) pair is one ordinary ``partaware train`` run in ``OUT/<bonus>-s<seed>``, a trial of the
+sweep engine (:mod:`.sweep`: child processes on Ray). A run that reached the budget is skipped, one that
+exists but did not finish is continued with ``train --resume`` (so is a failed one, when it is retried), so a
+comparison that was killed is finished by running the same command again.
+The analysis (:func:`~.summary.summarise`) reads nothing but the run directories:
+
+* coverage: ``coverage/cells`` of metrics.jsonl (distinct position cells visited so far) vs ``global_step``,
+* first-goal time: the ``global_step`` of the first episode in episodes.jsonl with return > 0
+  (``None`` when no episode scored within the budget),
+* the final ``return_mean_100``,
+
+aggregated per bonus over seeds (mean and a Student-t 95% confidence interval) into ``OUT/summary.json``,
+``OUT/summary.md`` and the figure ``OUT/compare.png``.
+
+The rooms: this module is the command (its parameters, the plan of runs, the sweep engine's execution);
+:mod:`.summary` the analysis, :mod:`.figure` the figure.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Any
+
+from ...checks import flag
+from ...config import TrainConfig, resolve
+from ...errors import ConfigError
+from ...fileio import write_text_atomic
+from ...games import check_game, short_name
+from ...run import prepare_config
+from .. import sweep
+from .figure import plot
+from .summary import (
+    COMPARE_FILE,
+    FIGURE,
+    SUMMARY_JSON,
+    SUMMARY_MD,
+    mean_ci,
+    read_json,
+    summarise,
+    summary_markdown,
+    write_json,
+)
+
+__all__ = ["CompareParams", "mean_ci", "plot", "run", "summarise", "summary_markdown"]
+
+DEFAULT_BONUSES = ("none", "rnd", "part-rnd")
+DEFAULT_SEEDS = (1, 2, 3)
+DEFAULT_NUM_ENVS = 16
+#: Calibrated so the default comparison (SpriteMaze, 3 bonuses x 3 seeds, 16 envs, --jobs 1, one torch thread per
+#: run) takes 20-30 minutes on a 2-core CPU: 10 rollouts of 16 x 128 steps per run. Measured on such a machine:
+#: none ~360, rnd ~270, part-rnd ~120 agent steps/s when it is otherwise idle (~330, ~145, ~90 while it was busy
+#: with other work), plus ~2 min per part-rnd run for the random-agent observation statistics (its IDM codes
+#: 50 x 128 x 16 = 102,400 RGB frames) and a few seconds start-up per run: ~22 min idle, ~29 min busy.
+DEFAULT_TOTAL_STEPS = 20_480
+LOG_DIR = sweep.LOG_DIR
+#: The TrainConfig fields the comparison sets itself for each run, with the compare flag that sets them: a
+#: --train-arg may not set them. This is not config.EXECUTION_FIELDS: these are the axes and the budget of
+#: the comparison (and its folder), learning settings among them, that every run must share or vary as told.
+_OWN_FLAGS = {
+    "game": "--game",
+    "bonus": "--bonus",
+    "seed": "--seeds",
+    "num_envs": "--num-envs",
+    "total_steps": "--total-steps",
+    "run_dir": "--out",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class CompareParams:
+    """What a comparison is asked to do: which bonuses, seeds, game and budget; the ``train`` flags every run
+    gets (``train_args``, as given, recorded in compare.json; ``train_settings``, the TrainConfig fields they
+    set); where Ray runs. With ``plot_only`` nothing is trained: the summary and figure are rewritten from
+    the run directories (bonuses, seeds and budget then default to those found or recorded)."""
+
+    game: str | None = None  # default SpriteMaze
+    bonuses: tuple[str, ...] | None = None  # default DEFAULT_BONUSES
+    seeds: tuple[int, ...] | None = None  # default DEFAULT_SEEDS
+    total_steps: int | None = None  # default DEFAULT_TOTAL_STEPS
+    num_envs: int = DEFAULT_NUM_ENVS
+    jobs: int = 1  # runs trained at the same time
+    out: Path | None = None  # default runs/compare-<game>
+    address: str | None = None
+    max_retries: int = 2
+    train_args: tuple[str, ...] = ()
+    train_settings: dict[str, Any] = dataclasses.field(default_factory=dict)
+    plot_only: bool = False
+    progress: bool = True
+    #: the command line that asked, recorded in the sweep engine's sweep.json
+    command: tuple[str, ...] = ()
+
+
+def _default_out(game: str | None) -> Path:
+    return Path("runs") / f"compare-{short_name(game or 'SpriteMaze')}"
+
+
+def run(params: CompareParams) -> int:
+    """Execute a comparison. Bad input raises :class:`ConfigError`, one line, before anything is created. The
+    runs go through the sweep engine (:mod:`.sweep`, on Ray), which skips finished runs, resumes unfinished
+    ones and retries a failed one from its last checkpoint."""
+    if params.plot_only:
+        return _plot_only(params)
+    plan = _plan(params)
+    sweep.require_ray()
+    address = sweep.check_address(params.address)
+    out: Path = plan["out"]
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(
+        out / COMPARE_FILE, {k: plan[k] for k in ("game", "bonuses", "seeds", "total_steps", "num_envs", "train_args")}
+    )
+    failed = sweep.execute(
+        plan["trials"],
+        out,
+        address=address,
+        max_retries=params.max_retries,
+        max_concurrent=params.jobs,
+        record={"command": list(params.command), "compare": True},
+        progress=params.progress,
+    )
+    summary = summarise(out, bonuses=plan["bonuses"], seeds=plan["seeds"], total_steps=plan["total_steps"])
+    _report(summary, out)
+    if failed:
+        print(
+            f"partaware: error: {len(failed)} of {len(plan['trials'])} runs failed: {', '.join(failed)} "
+            f"(logs in {out / LOG_DIR}); run the same command again to retry them",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def _plot_only(params: CompareParams) -> int:
+    out = params.out or _default_out(params.game)
+    if not out.is_dir():
+        raise ConfigError(f"--plot-only: {out} is not a directory; pass the comparison's --out")
+    saved = read_json(out / COMPARE_FILE) or {}
+    summary = summarise(
+        out,
+        bonuses=params.bonuses or saved.get("bonuses"),
+        seeds=params.seeds or saved.get("seeds"),
+        total_steps=params.total_steps or saved.get("total_steps"),
+    )
+    if not summary["runs"]:
+        raise ConfigError(f"--plot-only: no run directories with metrics in {out}")
+    _report(summary, out)
+    return 0
+
+
+def _check_train_settings(given: dict[str, Any]) -> dict[str, Any]:
+    """The train fields of --train-arg: refuse those compare sets itself for each run; drop those the sweep
+    engine chooses for every trial (the progress bar: children never draw one, their output is a log)."""
+    own = [f"{flag(k)} (use compare's {v})" for k, v in _OWN_FLAGS.items() if k in given]
+    if own:
+        raise ConfigError(f"--train-arg: compare sets these itself: {', '.join(own)}")
+    return {k: v for k, v in given.items() if k not in sweep.ENGINE_FIELDS}
+
+
+def _check_axes(bonuses: list[str], seeds: list[int], params: CompareParams) -> None:
+    for name, values in (("--bonus", bonuses), ("--seeds", seeds)):
+        dups = sorted({v for v in values if values.count(v) > 1}, key=str)
+        if dups:
+            raise ConfigError(f"{name} lists {', '.join(map(str, dups))} more than once")
+    if params.num_envs < 1:
+        raise ConfigError(f"--num-envs must be >= 1, got {params.num_envs}")
+    if params.jobs < 1:
+        raise ConfigError(f"--jobs must be >= 1, got {params.jobs}")
+
+
+def _plan(params: CompareParams) -> dict[str, Any]:
+    """Check everything and decide, per run, skip / resume / start. Nothing is created here."""
+    game = params.game or "SpriteMaze"
+    bonuses = list(params.bonuses or DEFAULT_BONUSES)
+    seeds = list(params.seeds or DEFAULT_SEEDS)
+    total = DEFAULT_TOTAL_STEPS if params.total_steps is None else params.total_steps
+    _check_axes(bonuses, seeds, params)
+    check_game(game)
+    tokens, given = list(params.train_args), _check_train_settings(params.train_settings)
+    if "reset_after_obs_init" not in given:
+        # Fair coverage: without this the learner of rnd/part-rnd would continue the random agent's
+        # episodes (spread over the maze) while `none`, which has no random phase, starts at the start.
+        given["reset_after_obs_init"] = True
+        tokens = [*tokens, "--reset-after-obs-init"]
+    given.setdefault("torch_threads", 1)  # several runs share the machine's cores
+    base = resolve(
+        TrainConfig(game=game, num_envs=params.num_envs, total_steps=max(total, 1), **{**given, "progress": False})
+    )
+    if total < base.batch_size:
+        raise ConfigError(
+            f"--total-steps {total} is less than one rollout (num_envs x num_steps = "
+            f"{base.num_envs} x {base.num_steps} = {base.batch_size})"
+        )
+    out = params.out or _default_out(game)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} exists and is not a directory")
+    trials = []
+    for bonus in bonuses:
+        for seed in seeds:
+            name = f"{bonus}-s{seed}"
+            # absolute: the children run in the Ray worker's directory, not ours
+            cfg = prepare_config(dataclasses.replace(base, bonus=bonus, seed=seed, run_dir=str(out.absolute() / name)))
+            trials.append(sweep.Trial(name, cfg, {}, state=sweep.run_state(out / name, cfg, "this comparison")))
+    plan = {"out": out, "game": game, "bonuses": bonuses, "seeds": seeds, "total_steps": total}
+    return {**plan, "num_envs": params.num_envs, "train_args": tokens, "trials": trials}
+
+
+def _report(summary: dict[str, Any], out: Path) -> None:
+    """summary.json, summary.md and the figure, and the table on stdout."""
+    write_json(out / SUMMARY_JSON, summary)
+    md = summary_markdown(summary)
+    write_text_atomic(out / SUMMARY_MD, md)
+    plot(summary, out / FIGURE)
+    print(md)
+    print(f"wrote {out / SUMMARY_JSON}, {out / SUMMARY_MD}, {out / FIGURE}")

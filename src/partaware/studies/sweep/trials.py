@@ -1,0 +1,143 @@
+"""The trials of a sweep, and their run directories as the one source of truth of what is done: a trial is
+one prepared TrainConfig and its run directory ``OUT/<name>``, which says whether the trial is finished,
+to be resumed or to be started, and what it reached."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+from pathlib import Path
+from typing import Any
+
+from ...checks import flag
+from ...config import RESUME_OVERRIDES, TrainConfig, load_json
+from ...errors import ConfigError
+from ...games import check_game, short_name
+from ...metrics import read_jsonl
+from ...run import prepare_config
+
+
+@dataclasses.dataclass
+class Trial:
+    """One run of a sweep: its name (the run directory's), resolved config, and what the grid set."""
+
+    name: str
+    cfg: TrainConfig
+    overrides: dict[str, Any]
+    state: str = "start"  # start | resume | done, from the run directory (see run_state)
+
+    @property
+    def run_dir(self) -> Path:
+        return Path(self.cfg.run_dir)
+
+
+def _fmt_value(v: Any) -> str:
+    return format(v, "g") if isinstance(v, float) else str(v)
+
+
+def trial_name(game: str, bonus: str, seed: int, extra: dict[str, Any]) -> str:
+    """``<game>-<bonus>[-<field>=<value>...]-s<seed>``: readable, and unique within a sweep."""
+    parts = [short_name(game), bonus, *(f"{k}={_fmt_value(v)}" for k, v in extra.items()), f"s{seed}"]
+    return "-".join(parts).replace("/", "_").replace(" ", "_")
+
+
+def build_trials(spec: dict[str, Any], out: Path, defaults: dict[str, Any] | None = None) -> list[Trial]:
+    """Every trial of the spec, each config resolved and validated (nothing is created). Identical configs
+    (an ablation's default that two figures share) become one trial. ``defaults`` are engine choices (e.g.
+    thread counts) that a grid value overrides."""
+    trials: list[Trial] = []
+    seen: dict[str, str] = {}
+    out = Path(out).absolute()  # the children run in the Ray worker's directory, not ours
+    axes = spec["axes"]
+    combos = [dict(zip(axes, values)) for values in itertools.product(*axes.values())] if axes else [{}]
+    for game in spec["games"]:
+        check_game(game)
+        for variant in spec["variants"]:
+            for combo in combos:
+                for seed in spec["seeds"]:
+                    values = {**(defaults or {}), **spec["fixed"], **variant, **combo, "game": game, "seed": seed}
+                    extra = {k: v for k, v in {**variant, **combo}.items() if k != "bonus"}
+                    bonus = values.get("bonus", TrainConfig.bonus)
+                    name = trial_name(game, bonus, seed, extra)
+                    try:
+                        cfg = TrainConfig.from_dict({**values, "run_dir": str(out / name), "progress": False})
+                        cfg = prepare_config(cfg)
+                    except ConfigError as exc:
+                        raise ConfigError(f"trial {name}: {exc}") from None
+                    key = json.dumps({k: v for k, v in cfg.to_dict().items() if k != "run_dir"}, sort_keys=True)
+                    if key in seen:
+                        continue
+                    seen[key] = name
+                    if any(t.name == name for t in trials):
+                        raise ConfigError(f"two different trials would share the run directory {out / name}")
+                    trials.append(Trial(name, cfg, extra))
+    return trials
+
+
+def last_step(run_dir: Path) -> int | None:
+    rows = read_jsonl(Path(run_dir) / "metrics.jsonl")
+    steps = [r["global_step"] for r in rows if isinstance(r.get("global_step"), (int, float))]
+    return int(max(steps)) if steps else None
+
+
+def run_state(run_dir: Path, want: TrainConfig, asked: str = "this sweep") -> str:
+    """'done', 'resume' or 'start' for a run directory; refuses one that belongs to another configuration
+    (every setting but those a resume may change must match) or that is no run directory."""
+    run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"{run_dir} exists and is not a directory")
+    if not run_dir.is_dir() or not any(run_dir.iterdir()):
+        return "start"
+    if not (run_dir / "config.json").is_file():
+        raise ConfigError(f"{run_dir} exists but has no config.json (not a partaware run); move it away")
+    try:
+        have = load_json(run_dir / "config.json")
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"{run_dir}/config.json is unreadable: {exc}") from None
+    for f in dataclasses.fields(TrainConfig):
+        if f.name in RESUME_OVERRIDES or f.name == "run_dir":
+            continue
+        if getattr(have, f.name) != getattr(want, f.name):
+            raise ConfigError(
+                f"{run_dir} was trained with {flag(f.name)} {getattr(have, f.name)!r} but {asked} asks for "
+                f"{getattr(want, f.name)!r}; use another --out or remove {run_dir}"
+            )
+    last = last_step(run_dir)
+    return "done" if last is not None and last >= want.total_steps else "resume"
+
+
+def plan_states(trials: list[Trial], asked: str = "this sweep") -> None:
+    for t in trials:
+        t.state = run_state(t.run_dir, t.cfg, asked)
+
+
+def results(trials: list[Trial]) -> list[dict[str, Any]]:
+    """Per trial, what its run directory says now: steps reached and the final mean return."""
+    rows = []
+    for t in trials:
+        metrics = read_jsonl(t.run_dir / "metrics.jsonl")
+        last = metrics[-1] if metrics else {}
+        rows.append(
+            {
+                "name": t.name,
+                "run_dir": str(t.run_dir),
+                "game": t.cfg.game,
+                "bonus": t.cfg.bonus,
+                "seed": t.cfg.seed,
+                **t.overrides,
+                "steps": last.get("global_step"),
+                "budget": t.cfg.total_steps,
+                "return_mean_100": last.get("return_mean_100"),
+            }
+        )
+    return rows
+
+
+def results_markdown(rows: list[dict[str, Any]]) -> str:
+    lines = ["| trial | steps / budget | final return_mean_100 |", "|---|---|---|"]
+    for r in rows:
+        ret = r["return_mean_100"]
+        steps = "-" if r["steps"] is None else f"{r['steps']:,}"
+        lines.append(f"| {r['name']} | {steps} / {r['budget']:,} | {'n/a' if ret is None else f'{ret:.1f}'} |")
+    return "\n".join(lines) + "\n"
