@@ -169,7 +169,7 @@ def test_random_walk_respects_walls_and_sprite_in_cell():
     open_ = env.open_moves
     rng = np.random.default_rng(3)
     env.reset(9)
-    pos = env.positions()
+    pos = env.positions().position
     s = env.sprite_size
     for _ in range(300):
         a = rng.integers(0, 5, size=4)

@@ -2,11 +2,16 @@
 environments stepped together, same-step autoreset (the observation returned on the step that ends an
 episode is already the first of the next one; the last one is in ``info["final_obs"]``), observations
 as a uint8 stack of four 84x84 gray frames, and, when the attention IDM asks for it, a uint8 160x160 RGB
-frame of the newest step. Raw game scores come back as rewards; the learner clips them (protocol.md).
+frame of the newest step. Raw game scores come back as rewards; the learner clips them (docs/protocol.md).
 
 - :mod:`.atari`: ale-py's C++ vector env with the paper's protocol (the default);
 - :mod:`.atari_ram`: one ALE per env in Python, reporting the agent's position and room from RAM;
-- :mod:`.maze`: SpriteMaze, a synthetic maze with a small sprite and distractors.
+- :mod:`.maze`: SpriteMaze, a synthetic maze with a small sprite and distractors;
+- :mod:`.gym_adapter`: a user's gymnasium env (an id or a ``module:factory`` spec) with image observations.
+
+:mod:`.registry` maps a config to its kind of env (and the facts about it, such as whether it reports
+positions); :mod:`.protocols` declares what an env may offer beyond :class:`VecEnv` (positions, state for
+an exact resume, geometry for figures), which code above this layer checks with ``isinstance``.
 """
 
 from __future__ import annotations
@@ -16,9 +21,32 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..config import TrainConfig
-from ..games import PAPER_GAMES, SYNTHETIC_GAMES, check_game, resolve_game
+from ..games import PAPER_GAMES, SYNTHETIC_GAMES, canonical, check_game, resolve_game
+from .protocols import PIXELS, Geometry, HasGeometry, Positions, ReportsPositions, SavesState, geometry_of
+from .registry import KINDS, EnvKind, env_kind
 
-__all__ = ["VecEnv", "make_env", "check_game", "resolve_game", "PAPER_GAMES", "SYNTHETIC_GAMES"]
+__all__ = [
+    "VecEnv",
+    "make_env",
+    "check_env",
+    "reports_positions",
+    "has_rooms",
+    "env_kind",
+    "EnvKind",
+    "KINDS",
+    "Positions",
+    "Geometry",
+    "PIXELS",
+    "ReportsPositions",
+    "SavesState",
+    "HasGeometry",
+    "geometry_of",
+    "canonical",
+    "check_game",
+    "resolve_game",
+    "PAPER_GAMES",
+    "SYNTHETIC_GAMES",
+]
 
 
 class VecEnv(Protocol):
@@ -50,22 +78,25 @@ class VecEnv(Protocol):
 
 
 def make_env(cfg: TrainConfig, with_rgb: bool = False) -> VecEnv:
-    """Build the vector env a config asks for."""
-    if cfg.game == "SpriteMaze":
-        from .maze import SpriteMazeVecEnv
+    """Build the vector env a config asks for (its kind in :data:`KINDS`)."""
+    return env_kind(cfg).build(cfg, with_rgb)
 
-        return SpriteMazeVecEnv(num_envs=cfg.num_envs, maze_size=cfg.maze_size, max_episode_steps=cfg.max_episode_steps)
-    if cfg.env_backend == "ram":
-        from .atari_ram import RamAtariVecEnv
 
-        return RamAtariVecEnv(
-            cfg.game,
-            cfg.num_envs,
-            with_rgb=with_rgb,
-            sticky_action_prob=cfg.sticky_action_prob,
-            frame_skip=cfg.frame_skip,
-            max_episode_steps=cfg.max_episode_steps,
-        )
-    from .atari import AtariVecEnv
+def check_env(cfg: TrainConfig) -> None:
+    """Refuse, before a run directory exists and without building anything, a config whose env cannot be
+    made: an unknown game, the RAM backend for a game without a known position address or for a user's
+    env, a user's module that does not import or an unregistered gymnasium id (one line,
+    :class:`~partaware.errors.ConfigError`)."""
+    env_kind(cfg).check(cfg)
 
-    return AtariVecEnv(cfg, with_rgb=with_rgb)
+
+def reports_positions(cfg: TrainConfig) -> bool:
+    """Whether the env of this config reports the agent's position (SpriteMaze and the RAM backend do, ALE's
+    C++ vector env and a user's gymnasium env do not), asked before the env exists."""
+    return env_kind(cfg).reports_positions(cfg)
+
+
+def has_rooms(cfg: TrainConfig) -> bool:
+    """Whether the env of this config reports rooms with its positions (MontezumaRevenge and Hero on the RAM
+    backend; ``envs.ram_positions``)."""
+    return env_kind(cfg).has_rooms(cfg)

@@ -14,7 +14,7 @@ cv2.setNumThreads(1)  # one small image at a time: a thread pool only competes w
 
 
 class AtariVecEnv:
-    """ale-py's C++ ``AtariVectorEnv`` with the paper's protocol (protocol.md, Environment protocol).
+    """ale-py's C++ ``AtariVectorEnv`` with the paper's protocol (docs/protocol.md, Environment protocol).
 
     ale-py's vector env emits one observation format. When RGB is needed for the IDM, we ask it for
     the max-pooled native 210x160 RGB frame and derive both views ourselves with OpenCV: the 84x84

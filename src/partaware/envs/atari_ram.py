@@ -31,6 +31,7 @@ import cv2
 import numpy as np
 
 from .atari import AtariVecEnv
+from .protocols import Geometry, Positions
 from .ram_positions import (
     POSITION_CELL_PX,
     RAM_LAYOUTS,
@@ -69,7 +70,7 @@ def _check_int(name: str, value: Any, low: int) -> int:
 class RamAtariVecEnv:
     """``N`` ALE emulators stepped in a Python loop, with the agent's position from RAM.
 
-    The protocol of ``envs.AtariVecEnv``'s RGB path (protocol.md, Environment protocol):
+    The protocol of ``envs.AtariVecEnv``'s RGB path (docs/protocol.md, Environment protocol):
     ALE's per-frame sticky actions (``repeat_action_probability``), ``frame_skip`` frames per
     agent step with the observation max-pooled over the last two frames' RGB screens, the 84x84
     gray frame made by ``AtariVecEnv._gray84`` from the pooled 210x160 RGB frame, a stack of four
@@ -296,9 +297,14 @@ class RamAtariVecEnv:
         self._check_open()
         return self._ales[i].getScreenRGB()
 
-    def positions(self) -> tuple[np.ndarray, np.ndarray]:
+    def positions(self) -> Positions:
         """The current ``(position float32 (N, 2), room int64 (N,))`` (as in the last info)."""
-        return self._position.copy(), self._room.copy()
+        return Positions(self._position.copy(), self._room.copy())
+
+    def geometry(self) -> Geometry:
+        """Positions are 84x84 observation pixels; coverage bins them on a 10x10 grid of the screen
+        (``position_cell_px``), visit counts in 2x2 pixels; rooms where the RAM has them."""
+        return Geometry(coverage_cell=self.position_cell_px, visit_bin=2.0, has_rooms=self.has_rooms)
 
     def settings(self) -> dict[str, Any]:
         """Every setting that decides the environment's behaviour, resolved, JSON-serialisable."""

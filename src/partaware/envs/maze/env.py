@@ -8,6 +8,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
+from ..protocols import Geometry, Positions
 from .layout import DELTAS, ascii_layout, check_float, check_int, make_layout, shortest_path
 from .render import AGENT_LEVEL, OBS_SIZE, MazeRenderer
 
@@ -41,9 +42,12 @@ class SpriteMazeVecEnv:
       - ``"episode_return"`` float32 (N,), ``"episode_length"`` int64 (N,): of the
         ended episodes (0 for rows that did not end).
     * ``rgb() -> uint8 (N, 3, 160, 160)``: colour render of the latest frame.
+    * ``positions()``, ``frame_positions(position)``, ``geometry()``: the agent's cells and how they lie
+      on the picture (``envs.protocols.ReportsPositions``, ``HasGeometry``).
     * ``settings()``: the constructor kwargs (``SpriteMazeVecEnv(**env.settings())``
       rebuilds an identical env).
-    * ``get_state()``/``set_state(state)``: everything needed to continue bit-for-bit.
+    * ``get_state()``/``set_state(state)``: everything needed to continue bit-for-bit
+      (``envs.protocols.SavesState``).
 
     Randomness: the layout comes from ``layout_seed``, the background texture from
     ``seed_texture`` (both fixed for the env's life), and the distractor motion from
@@ -162,6 +166,19 @@ class SpriteMazeVecEnv:
     def cell_bounds(self, row: int, col: int) -> tuple[int, int, int, int]:
         """Pixel box ``(y0, y1, x0, x1)`` (half-open) of a cell in the 84x84 picture."""
         return self.renderer.cell_bounds(row, col)
+
+    def geometry(self) -> Geometry:
+        """Positions are (row, col) cells of ``cell_px`` pixels, the maze centred with ``margin_px`` of wall;
+        coverage and visit counts count single cells; no rooms."""
+        return Geometry(
+            extent=float(self.maze_size),
+            offset=float(self.margin_px),
+            span=float(self.maze_size * self.cell_px),
+            cells=True,
+            coverage_cell=1.0,
+            visit_bin=1.0,
+            has_rooms=False,
+        )
 
     def frame_positions(self, position: np.ndarray) -> np.ndarray:
         """``info["position"]`` (N, 2) (row, col) cells -> float32 (N, 2) (y, x) of the cells' centres
@@ -307,9 +324,9 @@ class SpriteMazeVecEnv:
         """int64 (N, K, 2): top-left (y, x) pixel of each distractor in the 84x84 picture."""
         return self._dis_pos.copy()
 
-    def positions(self) -> np.ndarray:
-        """int64 (N, 2): current (row, col) cell of each agent."""
-        return self._pos.copy()
+    def positions(self) -> Positions:
+        """int64 (N, 2) current (row, col) cell of each agent; room 0 (a maze has one room)."""
+        return Positions(self._pos.copy(), np.zeros(self.num_envs, dtype=np.int64))
 
     def settings(self) -> dict[str, Any]:
         """Every constructor parameter (JSON-serialisable); ``cls(**settings)`` rebuilds."""
@@ -430,7 +447,7 @@ class SpriteMazeEnv(gymnasium.Env):
         inner_seed = seed if seed is not None else int(self.np_random.integers(0, 2**62))
         obs = self.vec.reset(inner_seed)
         self._terminal_view = None
-        return obs[0], self._info(self.vec.positions()[0], self.vec.distractor_positions()[0])
+        return obs[0], self._info(self.vec.positions().position[0], self.vec.distractor_positions()[0])
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         obs, rew, term, trunc, info = self.vec.step(np.array([int(action)], dtype=np.int64))
