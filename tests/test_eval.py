@@ -1,4 +1,5 @@
-"""After training (issue 12): playback, `partaware eval`, `idm-accuracy` and `heatmap` on tiny SpriteMaze runs."""
+"""After training: playback, `partaware eval`, `idm-accuracy`, `heatmap`, `attention` and `pretrain-idm` on tiny
+SpriteMaze runs."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import tiny_config
+from conftest import tiny_config, tiny_flags
 from partaware.agents.ppo.trainer import Trainer
 from partaware.checkpoint import checkpoint_paths, load_file
 from partaware.cli import main
@@ -296,9 +297,8 @@ def test_bad_input_is_one_line_and_exit_2(runs, tmp_path, capsys):
 @pytest.mark.ale
 def test_eval_of_a_tiny_seaquest_run(tmp_path):
     run = tmp_path / "sq"
-    tiny = ["--game", "Seaquest", "--num-envs", "2", "--num-steps", "16", "--num-minibatches", "2"]
-    tiny += ["--update-epochs", "1", "--obs-norm-init-iters", "1", "--max-episode-steps", "60", "--seed", "0"]
-    assert main(["train", *tiny, "--total-steps", "32", "--no-progress", "--run-dir", str(run)]) == 0
+    tiny = tiny_flags(game="Seaquest", num_envs=2, max_episode_steps=60, seed=0)
+    assert main(["train", *tiny, "--total-steps", "32", "--run-dir", str(run)]) == 0
     out = tmp_path / "e.json"
     assert main(["eval", str(run), "--episodes", "3", "--json", str(out), "--no-progress"]) == 0
     r = json.loads(out.read_text())
@@ -308,3 +308,21 @@ def test_eval_of_a_tiny_seaquest_run(tmp_path):
     assert p["env"]["reward_clipping"] is False and p["max_episode_steps"] == 60
     assert all(ret >= 0 and ret % 10 == 0 for ret in r["returns"])  # raw Seaquest points, not clipped to 1
     assert r["visits"] is None  # the default backend reports no positions
+
+
+# -- attention and pretrain-idm: the same agent loader ----------------------------------------------------
+def test_attention_figure_and_pretrain_idm_play_the_agent_playback_loads(runs, tmp_path, capsys):
+    from partaware.bonus.attention import AttentionIDM
+    from partaware.bonus.pretrained import load_pretrained_idm
+
+    fig = tmp_path / "attention.png"
+    assert main(["attention", str(runs["part"]), "--out", str(fig), "--frames", "2", "--device", "cpu"]) == 0
+    assert fig.stat().st_size > 0 and "2 frames" in capsys.readouterr().out
+    assert main(["attention", str(runs["rnd"]), "--out", str(tmp_path / "no.png")]) == 2
+    assert "has no attention IDM" in _error(capsys)
+    encoder = tmp_path / "encoder.pt"
+    argv = ["pretrain-idm", str(runs["part"]), "--out", str(encoder), "--transitions", "64", "--num-envs", "2",
+            "--epochs", "1", "--batch-size", "16", "--no-progress"]  # fmt: skip
+    assert main(argv) == 0 and "held-out accuracy" in capsys.readouterr().out
+    meta = load_pretrained_idm(AttentionIDM(5, "gray84"), encoder, num_actions=5)
+    assert meta["transitions"] == 64 and 0.0 <= meta["heldout_accuracy"] <= 1.0

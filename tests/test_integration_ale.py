@@ -5,6 +5,7 @@ import json
 import pytest
 import torch
 
+from conftest import tiny_flags
 from partaware.checkpoint import checkpoint_paths, load_file
 from partaware.cli import main
 
@@ -12,25 +13,7 @@ pytestmark = pytest.mark.ale
 
 
 #: four envs, two 64-step updates of Seaquest
-TINY = [
-    "--game",
-    "Seaquest",
-    "--num-envs",
-    "4",
-    "--num-steps",
-    "16",
-    "--num-minibatches",
-    "2",
-    "--update-epochs",
-    "1",
-    "--obs-norm-init-iters",
-    "1",
-    "--no-progress",
-    "--seed",
-    "0",
-    "--total-steps",
-    "128",
-]
+TINY = tiny_flags(game="Seaquest", seed=0, total_steps=128)
 
 
 @pytest.mark.parametrize("bonus", ["rnd", "none", "icm"])

@@ -9,16 +9,8 @@ import torch
 
 from partaware.cli import main
 from partaware.stats import mean_ci, roc_auc
-from partaware.studies.novelty import (
-    VARIANTS,
-    Settings,
-    Transitions,
-    code_cell,
-    collect_maze,
-    oracle_code,
-    run_novelty,
-    split_by_position,
-)
+from partaware.studies.common.data import Transitions, code_cell, collect_maze, oracle_code, split_by_position
+from partaware.studies.novelty import VARIANTS, NoveltyParams, Settings, run_novelty
 
 
 def test_roc_auc_matches_a_hand_computed_case():
@@ -102,9 +94,8 @@ def test_tiny_experiment_end_to_end(tmp_path):
         seeds=(1,),
     )
     variants = tuple(v for v in VARIANTS if v.name in ("rnd", "icm", "part-rnd n=1", "oracle"))
-    result = run_novelty(
-        "maze", "SpriteMaze", settings, tmp_path, variants=variants, progress=False, log=lambda _: None
-    )
+    params = NoveltyParams(source="maze", settings=settings, variants=variants, progress=False)
+    result = run_novelty(params, tmp_path, log=lambda _: None)
     for name in ("novelty.json", "novelty.md", "novelty.png"):
         assert (tmp_path / name).stat().st_size > 0
     saved = json.loads((tmp_path / "novelty.json").read_text())
@@ -120,10 +111,10 @@ def test_tiny_experiment_end_to_end(tmp_path):
 def test_novelty_runs_its_nets_in_the_precision_asked(tmp_path, monkeypatch):
     from torch import nn
 
-    from partaware.studies import novelty
+    from partaware.studies.common import variants as common_variants
 
     dtypes: set = set()
-    real = novelty.make_bonus
+    real = common_variants.make_bonus
 
     def spy(*args, **kwargs):  # every conv of each variant's nets records its output dtype (but the IDM's
         bonus = real(*args, **kwargs)  # attention head, float32 in every precision)
@@ -133,7 +124,7 @@ def test_novelty_runs_its_nets_in_the_precision_asked(tmp_path, monkeypatch):
                     mod.register_forward_hook(lambda m, i, out: dtypes.add(out.dtype))
         return bonus
 
-    monkeypatch.setattr(novelty, "make_bonus", spy)
+    monkeypatch.setattr(common_variants, "make_bonus", spy)
     settings = Settings(
         transitions=600,
         held_out=60,
@@ -145,16 +136,8 @@ def test_novelty_runs_its_nets_in_the_precision_asked(tmp_path, monkeypatch):
         seeds=(1,),
     )
     variants = tuple(v for v in VARIANTS if v.name == "part-rnd n=1")
-    result = run_novelty(
-        "maze",
-        "SpriteMaze",
-        settings,
-        tmp_path,
-        variants=variants,
-        progress=False,
-        log=lambda _: None,
-        precision="bf16",
-    )
+    params = NoveltyParams(settings=settings, variants=variants, progress=False, precision="bf16")
+    result = run_novelty(params, tmp_path, log=lambda _: None)
     assert result["precision"] == "bf16" and dtypes == {torch.bfloat16}
 
 
@@ -176,7 +159,7 @@ def test_novelty_bad_input_is_one_line(argv, message, capsys, tmp_path):
 
 @pytest.mark.ale
 def test_atari_transitions_carry_ram_positions():
-    from partaware.studies.novelty import collect_atari
+    from partaware.studies.common.data import collect_atari
 
     data, num_actions = collect_atari("Seaquest", seed=1, num=120, idm_input="gray84", num_envs=4)
     assert num_actions == 18

@@ -420,6 +420,22 @@ def test_default_out_is_beside_a_runs_root_that_is_one_run(tmp_path):
     assert sorted(p.name for p in d.iterdir()) == ["checkpoints", "config.json", "episodes.jsonl", "metrics.jsonl"]
 
 
+def test_the_page_names_no_absolute_folder_of_the_machine_that_made_it(tmp_path):
+    root = tmp_path / "runs"
+    write_run(root, "p1", "Seaquest", "part-rnd", 1, [1.0, 2.0])
+    result = {"results": [{"checkpoint": str(root / "p1/checkpoints/ckpt-00000002.pt"), "global_step": 2000,
+                           "accuracy": 0.5}]}  # fmt: skip
+    (root / "p1" / "idm-accuracy.json").write_text(json.dumps(result))
+    data = report.build(root, reps=200, progress=None, warn=None, command=f"partaware report {root} --reps 200")
+    page = report_html.render(data)  # the default out, RUNS_ROOT/report: RUNS_ROOT is its parent
+    assert str(tmp_path) not in page
+    assert "runs under <code>..</code>" in page and "partaware report .. --reps 200" in page
+    assert "<code>../p1/checkpoints/ckpt-00000002.pt</code>" in page
+    elsewhere = report.build(root, out=tmp_path / "pages" / "r", reps=200, progress=None, warn=None)
+    page = report_html.render(elsewhere)  # a report outside RUNS_ROOT names it by its folder only
+    assert str(tmp_path) not in page and "runs under <code>runs</code>" in page
+
+
 def test_report_json_is_strict_json_and_the_cli_prints_the_table(tmp_path, capsys):
     root = tmp_path / "runs"
     _two_games(root, seeds=(1,))

@@ -11,14 +11,14 @@ from pathlib import Path
 
 import pytest
 
+from conftest import tiny_flags
 from partaware.cli import main
 
 CHROMIUM = "/usr/bin/chromium"
-TINY = [
-    "--game", "SpriteMaze", "--maze-size", "3", "--num-envs", "4", "--num-steps", "16", "--num-minibatches", "2",
-    "--update-epochs", "1", "--obs-norm-init-iters", "1", "--max-episode-steps", "20", "--checkpoint-every", "4",
-    "--no-progress", "--torch-threads", "1", "--idm-input", "gray84", "--total-steps", "128",
-]  # fmt: skip
+TINY = tiny_flags(
+    game="SpriteMaze", maze_size=3, max_episode_steps=20, checkpoint_every=4, torch_threads=1, idm_input="gray84",
+    total_steps=128,
+)  # fmt: skip
 BONUSES = ("rnd", "part-rnd")
 SEEDS = (1, 2)
 

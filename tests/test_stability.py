@@ -15,9 +15,11 @@ from partaware.bonus.registry import make_bonus
 from partaware.cli import main
 from partaware.config import TrainConfig, resolve
 from partaware.nets.layers import use_channels_last
+from partaware.studies.common.data import collect_maze, split_by_position
 from partaware.studies.stability import (
     VARIANTS,
     Settings,
+    StabilityParams,
     bonus_change,
     frontier,
     idm_views,
@@ -26,7 +28,6 @@ from partaware.studies.stability import (
     run_seed,
     run_stability,
 )
-from partaware.transitions import collect_maze, split_by_position
 
 TINY = Settings(
     transitions=600,
@@ -128,7 +129,7 @@ def test_a_drifting_idm_moves_the_learned_inputs_but_not_rnd_or_the_oracle(maze)
 
 def test_tiny_experiment_end_to_end(tmp_path):
     settings = dataclasses.replace(TINY, seeds=(1, 2))
-    result = run_stability("maze", "SpriteMaze", settings, tmp_path, progress=False, log=lambda _: None)
+    result = run_stability(StabilityParams(settings=settings, progress=False), tmp_path, log=lambda _: None)
     for name in ("stability.json", "stability.md", "stability.png"):
         assert (tmp_path / name).stat().st_size > 0
     saved = json.loads((tmp_path / "stability.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))

@@ -1,4 +1,4 @@
-"""Does the bonus mean the same thing in bf16? (issue 15, "decide with evidence what must stay in float32").
+"""Does the bonus mean the same thing in bf16? (decided with evidence: what must stay in float32).
 
 On real frames of an ALE game (a random agent's, positions from RAM), train in float32, as `partaware
 novelty` does: an IDM on familiar transitions, then the RND (and part-rnd) predictors on familiar

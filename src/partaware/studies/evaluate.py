@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import games
 from ..bonus.attention import soft_code, top_n_code
 from ..fileio import save_figure_atomic, write_text_atomic
 from ..playback import Playback, load_agent, play
@@ -28,8 +29,9 @@ from ..playback import Playback, load_agent, play
 BOOTSTRAP_RESAMPLES = 10_000
 BOOTSTRAP_SEED = 0
 #: the video's (height, width): 3x the 160 pixels of the RGB frame across; ALE's 160x160 frame is its
-#: 210x160 screen squeezed, so it is drawn 1.3x taller again (624 = 39 x 16: sizes ffmpeg takes as they are)
-VIDEO_SIZE = {"SpriteMaze": (480, 480), "ale": (624, 480)}
+#: 210x160 screen squeezed, so it is drawn 1.3x taller again (624 = 39 x 16: sizes ffmpeg takes as they are);
+#: every other env's frame (SpriteMaze's, a user env's) is drawn square
+VIDEO_SIZE = {"square": (480, 480), "ale": (624, 480)}
 #: frames in the --frames-png strip, and the steps between them
 STRIP_FRAMES = 8
 STRIP_EVERY = 10
@@ -70,7 +72,7 @@ def summarize(returns: np.ndarray, level: float = 0.95, seed: int = BOOTSTRAP_SE
 
 # -- pictures -----------------------------------------------------------------------------------------------
 def video_size(game: str) -> tuple[int, int]:
-    return VIDEO_SIZE["SpriteMaze" if game == "SpriteMaze" else "ale"]
+    return VIDEO_SIZE["ale" if games.kind(game) == "ale" else "square"]
 
 
 def _upscale(frame: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -87,7 +89,7 @@ def overlay_frame(frame: np.ndarray, m: np.ndarray, code_n: int, size: tuple[int
     The cells are the even 7x7 grid over the frame, not the encoder's receptive fields
     (``AttentionIDM.cell_receptive_fields``): those overlap by two thirds (gray84: cell j sees pixels
     [8j, 8j+35]), so boxes drawn from them would cover each other; the grid is also how the code enters
-    RND (nearest upsampling to the frame, bonus/part_rnd.py)."""
+    RND (nearest upsampling to the frame, bonus/rnd.py)."""
     import cv2
     import torch
     from matplotlib import colormaps
@@ -234,7 +236,7 @@ def format_report(result: dict[str, Any]) -> str:
     """The printed summary."""
     p = result["protocol"]
     lo, hi = result["ci95"]
-    sticky = "none (SpriteMaze)" if p["sticky_action_prob"] is None else f"{p['sticky_action_prob']}"
+    sticky = f"none ({p['env_backend']})" if p["sticky_action_prob"] is None else f"{p['sticky_action_prob']}"
     lines = [
         f"{result['game']} {result['bonus']} at step {result['global_step']:,} ({result['checkpoint']})",
         f"protocol: {p['actions']}; sticky actions {sticky}; cap {p['max_episode_steps']:,} steps; "

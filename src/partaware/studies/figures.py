@@ -1,4 +1,4 @@
-"""Figures: the attention map and code of a trained IDM (Fig. 7 a-c), and learning curves."""
+"""Figures: the attention map and code of a trained IDM (Fig. 7 a-c)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..bonus.attention import soft_code, top_n_code
 from ..fileio import save_figure_atomic
-from ..metrics import METRICS_FILE, read_jsonl
+from ..playback import load_agent
+from .common.rollout import agent_frames
 
 
 def _matplotlib():
@@ -32,24 +34,14 @@ def attention_figure(
 ) -> dict[str, Any]:
     """Play the checkpoint's agent, pick ``num_frames`` frames, and draw for each: the frame, the
     attention map alpha over it, and the code z (top-n cells). Returns what was drawn."""
-    from ..bonus.attention import AttentionIDM, soft_code, top_n_code
-    from ..checkpoint import CheckpointError, load_weights
-    from .pretrain import agent_frames, load_agent
-
-    dev = torch.device(device)
-    cfg, state, ckpt = load_agent(path, dev)
-    if "idm" not in state["bonus"]:
-        raise CheckpointError(f"{ckpt}: bonus {cfg.bonus!r} has no attention IDM (train with --bonus part-rnd)")
+    agent = load_agent(path, torch.device(device), idm=True)  # refuses a run whose bonus has no IDM
+    cfg, ckpt, idm = agent.cfg, agent.checkpoint, agent.idm
     n = code_n or cfg.code_n
-    idm = AttentionIDM(state["identity"]["num_actions"], cfg.idm_input).to(dev)
-    load_weights(idm, state["bonus"]["idm"], ckpt, "attention IDM")
-    idm.eval()
+    torch.manual_seed(seed)  # the agent's sampled actions
     with_rgb = True  # the figure shows RGB frames; every env here can render them
     frames = []
     for i, step in enumerate(
-        agent_frames(
-            cfg, state["policy"], steps=warmup + num_frames * 15, num_envs=1, with_rgb=with_rgb, seed=seed, device=dev
-        )
+        agent_frames(agent, steps=warmup + num_frames * 15, num_envs=1, with_rgb=with_rgb, seed=seed)
     ):
         if i >= warmup and (i - warmup) % 15 == 0:
             frames.append((step["next_obs"][0], step["next_rgb"][0]))
@@ -57,7 +49,7 @@ def attention_figure(
     shown = [f[1].transpose(1, 2, 0) for f in frames]
     idm_in = torch.from_numpy(np.stack([f[1] for f in frames])) if cfg.idm_input == "rgb160" else gray
     with torch.no_grad():
-        m = idm.attention_map(idm_in.to(dev)).cpu()
+        m = idm.attention_map(idm_in.to(agent.device)).float().cpu()
     alpha, z = soft_code(m), top_n_code(m, n)
 
     plt = _matplotlib()
@@ -83,21 +75,3 @@ def attention_figure(
     save_figure_atomic(fig, out)
     plt.close(fig)
     return {"checkpoint": str(ckpt), "frames": len(frames), "code_n": n, "out": str(out)}
-
-
-def learning_curves(run_dirs: list[Path], out: Path, key: str = "return_mean_100") -> Path:
-    """Plot ``key`` (default: mean of the last 100 episode returns) against environment steps."""
-    plt = _matplotlib()
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for run in run_dirs:
-        rows = read_jsonl(Path(run) / METRICS_FILE)
-        xs = [r["global_step"] for r in rows if r.get(key) is not None]
-        ys = [r[key] for r in rows if r.get(key) is not None]
-        ax.plot(xs, ys, label=Path(run).name)
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel(key)
-    ax.legend()
-    fig.tight_layout()
-    save_figure_atomic(fig, out)
-    plt.close(fig)
-    return out

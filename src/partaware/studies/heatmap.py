@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from ..config import TrainConfig, load_json, reports_positions
-from ..envs import make_env
+from ..config import TrainConfig, load_json
+from ..envs import geometry_of, has_rooms, make_env, reports_positions
 from ..errors import ConfigError, UsageError
 from ..fileio import save_figure_atomic
 from ..games import short_name
@@ -56,10 +56,10 @@ class Geometry:
 
     @classmethod
     def of(cls, env: Any) -> Geometry:
-        maze = getattr(env, "maze_size", None)
-        if maze:  # SpriteMaze: cells of cell_px pixels, the maze centred with margin_px of wall
-            return cls(float(env.margin_px), float(maze * env.cell_px), float(maze), 0.5, 0.12 * env.cell_px)
-        return cls()
+        geo = geometry_of(env)
+        if geo.cells:  # cells (SpriteMaze's, of cell_px pixels, the maze centred with margin_px of wall)
+            return cls(geo.offset, geo.span, geo.extent, 0.5, 0.12 * geo.cell_px)
+        return cls(geo.offset, geo.span, geo.extent)
 
     def to_pixels(self, positions: np.ndarray) -> np.ndarray:
         return self.offset + (np.asarray(positions, np.float64) + self.centre) * self.span / self.extent
@@ -91,15 +91,6 @@ def _read_json(path: Path) -> dict[str, Any]:
 
 def _label(cfg: TrainConfig) -> str:
     return f"{short_name(cfg.game)} {cfg.bonus} s{cfg.seed}"
-
-
-def has_rooms(cfg: TrainConfig) -> bool:
-    """Whether the game's positions come with rooms (MontezumaRevenge, Hero; ``envs.ram_positions``)."""
-    if cfg.game == "SpriteMaze" or cfg.env_backend != "ram":
-        return False
-    from ..envs.ram_positions import ram_layout
-
-    return ram_layout(cfg.game).room_addr is not None
 
 
 def check_inputs(runs: list[Path], source: str, trajectories: int, room: int | None = None) -> None:
@@ -187,9 +178,9 @@ def background(cfg: TrainConfig, seed: int) -> tuple[np.ndarray, int, Geometry, 
         env.reset(seed=seed)
         frame = env.rgb()[0].transpose(1, 2, 0).copy()
         room = 0
-        with_rooms = bool(getattr(env, "has_rooms", False))
+        with_rooms = geometry_of(env).has_rooms
         if with_rooms:
-            room = int(env.positions()[1][0])
+            room = int(env.positions().room[0])
         return frame, room, Geometry.of(env), with_rooms
     finally:
         env.close()
@@ -234,7 +225,6 @@ def heatmap_figure(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.colors import LogNorm
 
     if not runs:
         raise UsageError("name at least one run")
@@ -246,67 +236,10 @@ def heatmap_figure(
     for j, panel in enumerate(panels):
         frame, start_room, geo, with_rooms = background(panel.cfg, seed)
         shown = start_room if room is None else room
-        note = ""
-        if shown != start_room:
-            if shown in panel.room_frames:
-                frame = panel.room_frames[shown]
-            else:
-                frame = np.full_like(frame, 90)
-                note = f" (no frame of room {shown} seen: plain background)"
-        grid = panel.visits.grid(shown) if with_rooms else panel.visits.grid(0)
-        side = grid.shape[0]
-        x0, x1 = geo.grid_extent(side, panel.visits.bin_size)
-        ax = axes[0, j]
-        ax.imshow(frame, extent=(0, OBS, OBS, 0), interpolation="nearest")
-        total = int(grid.sum())
-        if total:
-            heat = np.ma.masked_equal(grid, 0)
-            im = ax.imshow(
-                heat,
-                extent=(x0, x1, x1, x0),
-                cmap="autumn",  # red to yellow: seen on Seaquest's blue water and Montezuma's black rooms alike
-                alpha=0.75,
-                norm=LogNorm(vmin=1, vmax=max(2, int(grid.max()))),
-                interpolation="nearest",
-            )
-            fig.colorbar(im, ax=ax, fraction=0.046, pad=0.02, label="visits (log scale)")
-        else:
-            note += " (no visits in this room)"
-        ax.set_xlim(0, OBS)
-        ax.set_ylim(OBS, 0)
-        step = "" if panel.global_step is None else f", step {panel.global_step:,}"
-        where = f", room {shown}" if with_rooms else ""
-        ax.set_title(f"{panel.label}\n{total:,} visits{where}{step}{note}", fontsize=9)
-        ax.set_xticks([])
-        ax.set_yticks([])
-        entry = {"label": panel.label, "game": panel.cfg.game, "bonus": panel.cfg.bonus, "room": shown}
-        entry["visits"] = total
+        frame, note = _room_frame(panel, frame, start_room, shown)
+        entry = _draw_visits(fig, axes[0, j], panel, frame, shown, geo, with_rooms, note)
         if trajectories:
-            ax = axes[1, j]
-            ax.imshow(frame, extent=(0, OBS, OBS, 0), interpolation="nearest")
-            colours = plt.get_cmap("tab10")
-            for k, episode in enumerate(panel.episodes):
-                pts = geo.to_pixels(episode.positions) + (k - (len(panel.episodes) - 1) / 2) * geo.spread
-                keep = np.ones(len(pts), bool) if episode.rooms is None else episode.rooms == shown
-                for n, seg in enumerate(_segments(pts, keep)):
-                    label = f"episode {k + 1}: return {episode.ret:g}" if n == 0 else None
-                    ax.plot(seg[:, 1], seg[:, 0], "-", color=colours(k % 10), lw=1.4, alpha=0.85, label=label)
-                    ax.plot(seg[0, 1], seg[0, 0], "o", color=colours(k % 10), ms=4)
-                    if len(seg) > 1:  # an arrowhead where the path leaves the picture or the episode ends
-                        ax.annotate(
-                            "",
-                            xy=(seg[-1, 1], seg[-1, 0]),
-                            xytext=(seg[-2, 1], seg[-2, 0]),
-                            arrowprops=dict(arrowstyle="-|>", color=colours(k % 10), lw=1.4),
-                        )
-            ax.set_xlim(0, OBS)
-            ax.set_ylim(OBS, 0)
-            ax.set_xticks([])
-            ax.set_yticks([])
-            ax.set_title(f"{panel.label}: {len(panel.episodes)} trajectories{where}", fontsize=9)
-            if panel.episodes:
-                ax.legend(fontsize=7, loc="lower right", framealpha=0.7)
-            entry["trajectories"] = len(panel.episodes)
+            entry["trajectories"] = _draw_trajectories(axes[1, j], panel, frame, shown, geo, with_rooms)
         drawn.append(entry)
     fig.suptitle(
         "activity areas: visit counts, log scale (Fig. 14)"
@@ -318,3 +251,78 @@ def heatmap_figure(
     save_figure_atomic(fig, Path(out))
     plt.close(fig)
     return {"out": str(out), "source": source, "panels": drawn}
+
+
+def _room_frame(panel: Panel, frame: np.ndarray, start_room: int, shown: int) -> tuple[np.ndarray, str]:
+    """The background of room ``shown``: the reset frame for the start room, else the first frame seen in it
+    (a plain one, said in the title, where none was seen)."""
+    if shown == start_room:
+        return frame, ""
+    if shown in panel.room_frames:
+        return panel.room_frames[shown], ""
+    return np.full_like(frame, 90), f" (no frame of room {shown} seen: plain background)"
+
+
+def _draw_visits(
+    fig: Any, ax: Any, panel: Panel, frame: np.ndarray, shown: int, geo: Geometry, with_rooms: bool, note: str
+) -> dict[str, Any]:
+    """The visit counts of room ``shown`` as a log-scaled heat map over its frame; returns the panel's entry."""
+    from matplotlib.colors import LogNorm
+
+    grid = panel.visits.grid(shown) if with_rooms else panel.visits.grid(0)
+    x0, x1 = geo.grid_extent(grid.shape[0], panel.visits.bin_size)
+    ax.imshow(frame, extent=(0, OBS, OBS, 0), interpolation="nearest")
+    total = int(grid.sum())
+    if total:
+        im = ax.imshow(
+            np.ma.masked_equal(grid, 0),
+            extent=(x0, x1, x1, x0),
+            cmap="autumn",  # red to yellow: seen on Seaquest's blue water and Montezuma's black rooms alike
+            alpha=0.75,
+            norm=LogNorm(vmin=1, vmax=max(2, int(grid.max()))),
+            interpolation="nearest",
+        )
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.02, label="visits (log scale)")
+    else:
+        note += " (no visits in this room)"
+    _frame_axes(ax)
+    step = "" if panel.global_step is None else f", step {panel.global_step:,}"
+    where = f", room {shown}" if with_rooms else ""
+    ax.set_title(f"{panel.label}\n{total:,} visits{where}{step}{note}", fontsize=9)
+    return {"label": panel.label, "game": panel.cfg.game, "bonus": panel.cfg.bonus, "room": shown, "visits": total}
+
+
+def _draw_trajectories(ax: Any, panel: Panel, frame: np.ndarray, shown: int, geo: Geometry, with_rooms: bool) -> int:
+    """The played episodes' paths through room ``shown`` over its frame (Fig. 13a); returns how many."""
+    import matplotlib.pyplot as plt
+
+    ax.imshow(frame, extent=(0, OBS, OBS, 0), interpolation="nearest")
+    colours = plt.get_cmap("tab10")
+    for k, episode in enumerate(panel.episodes):
+        pts = geo.to_pixels(episode.positions) + (k - (len(panel.episodes) - 1) / 2) * geo.spread
+        keep = np.ones(len(pts), bool) if episode.rooms is None else episode.rooms == shown
+        for n, seg in enumerate(_segments(pts, keep)):
+            label = f"episode {k + 1}: return {episode.ret:g}" if n == 0 else None
+            ax.plot(seg[:, 1], seg[:, 0], "-", color=colours(k % 10), lw=1.4, alpha=0.85, label=label)
+            ax.plot(seg[0, 1], seg[0, 0], "o", color=colours(k % 10), ms=4)
+            if len(seg) > 1:  # an arrowhead where the path leaves the picture or the episode ends
+                ax.annotate(
+                    "",
+                    xy=(seg[-1, 1], seg[-1, 0]),
+                    xytext=(seg[-2, 1], seg[-2, 0]),
+                    arrowprops=dict(arrowstyle="-|>", color=colours(k % 10), lw=1.4),
+                )
+    _frame_axes(ax)
+    where = f", room {shown}" if with_rooms else ""
+    ax.set_title(f"{panel.label}: {len(panel.episodes)} trajectories{where}", fontsize=9)
+    if panel.episodes:
+        ax.legend(fontsize=7, loc="lower right", framealpha=0.7)
+    return len(panel.episodes)
+
+
+def _frame_axes(ax: Any) -> None:
+    """Axes on the 84x84 picture, y down, without ticks."""
+    ax.set_xlim(0, OBS)
+    ax.set_ylim(OBS, 0)
+    ax.set_xticks([])
+    ax.set_yticks([])

@@ -24,12 +24,11 @@ Two control rows bracket the method: ``rnd`` (no code) below, and ``oracle`` abo
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -37,44 +36,26 @@ import numpy as np
 import torch
 
 from ..bonus.attention import AttentionIDM
-from ..bonus.registry import make_bonus
 from ..config import TrainConfig
 from ..fileio import save_figure_atomic, write_text_atomic
-from ..nets.precision import use_precision
 from ..stats import mean_ci, roc_auc
-from ..transitions import (
-    GRID,
-    MAZE_SPLIT_X,
-    Split,
-    Transitions,
-    code_cell,
-    collect_atari,
-    collect_maze,
-    oracle_code,
-    split_by_position,
-    study_config,
-)
-
+from .common.data import Split, Transitions, oracle_code, study_config
+from .common.idm import IDMLearner, attention_hits, new_idm, train_idm
+from .common.params import StudyParams
+from .common.seeds import progress_bar, seed_splits
+from .common.variants import Variant, variant_bonus
 
 # ------------------------------------------------------------------------------------- variants
-@dataclass(frozen=True)
-class Variant:
-    name: str  # row label
-    bonus: str  # registry name of the bonus whose nets and fusion are used
-    code_n: int = 1
-    oracle: bool = False
-
-
 VARIANTS = (
     Variant("rnd", "rnd"),
     Variant("icm", "icm"),
-    Variant("feature-rnd", "feature-rnd"),
-    Variant("soft-rnd", "soft-rnd"),
-    Variant("part-rnd n=1", "part-rnd", 1),
-    Variant("part-rnd n=3", "part-rnd", 3),
-    Variant("part-rnd n=5", "part-rnd", 5),
-    Variant("part-rnd n=20", "part-rnd", 20),
-    Variant("oracle", "part-rnd", 1, oracle=True),
+    Variant("feature-rnd", "feature-rnd", view="f"),
+    Variant("soft-rnd", "soft-rnd", view="alpha"),
+    Variant("part-rnd n=1", "part-rnd", 1, "z"),
+    Variant("part-rnd n=3", "part-rnd", 3, "z"),
+    Variant("part-rnd n=5", "part-rnd", 5, "z"),
+    Variant("part-rnd n=20", "part-rnd", 20, "z"),
+    Variant("oracle", "part-rnd", 1, "oracle"),
 )
 
 
@@ -114,11 +95,20 @@ FULL = Settings(
 )
 
 
+@dataclass(frozen=True, kw_only=True)
+class NoveltyParams(StudyParams):
+    """Everything ``partaware novelty`` is run with: the data source (:class:`StudyParams`), the sizes and
+    the rows."""
+
+    settings: Settings = field(default_factory=lambda: FULL)
+    variants: tuple[Variant, ...] = VARIANTS
+
+
 def _score(bonus: Any, data: Transitions, codes: torch.Tensor | None) -> np.ndarray:
     return bonus.score_frames(data.frames, codes, prev_frames=data.prev_frames, actions=data.actions).cpu().numpy()
 
 
-def train_idm(
+def train_familiar_idm(
     data: Transitions,
     num_actions: int,
     idm_input: str,
@@ -130,39 +120,22 @@ def train_idm(
 ) -> tuple[AttentionIDM, list[dict[str, float]]]:
     """The IDM of Eq. 8-12 on familiar transitions, Adam at the trainer's IDM learning rate, its nets in
     ``precision`` (resolved: fp32 or bf16) as in training."""
-    torch.manual_seed(seed)
-    idm = use_precision(AttentionIDM(num_actions, idm_input), precision)
-    opt = torch.optim.Adam(idm.parameters(), lr=lr)
+    learner = IDMLearner(new_idm(num_actions, idm_input, precision, seed), lr)
     gen = torch.Generator().manual_seed(seed)
-    curve = []
-    for step in range(1, steps + 1):
+
+    def minibatch() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         idx = torch.randint(len(data), (batch,), generator=gen)
-        loss, acc = idm.loss(data.idm_prev[idx], data.idm_next[idx], data.actions[idx])
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        if step % max(1, steps // 10) == 0:
-            curve.append({"step": step, "loss": loss.item(), "acc": acc.item()})
-    idm.eval()
-    return idm, curve
+        return data.idm_prev[idx], data.idm_next[idx], data.actions[idx]
 
-
-@torch.no_grad()
-def attention_hits(idm: AttentionIDM, data: Transitions) -> float:
-    """Share of states whose attention argmax is within one cell of the agent's true cell."""
-    m = torch.cat([idm.attention_map(part) for part in data.idm_next.split(1024)]).flatten(1)
-    arg = m.argmax(1)
-    true = code_cell(data.position)
-    return float((((arg // GRID - true // GRID).abs() <= 1) & ((arg % GRID - true % GRID).abs() <= 1)).float().mean())
+    curve = train_idm(learner, minibatch, steps, record_every=max(1, steps // 10))
+    return learner.idm, curve
 
 
 def run_variant(
     variant: Variant, split: Split, idm: AttentionIDM, num_actions: int, cfg: TrainConfig, settings: Settings, seed: int
 ) -> dict[str, Any]:
     """Fresh target/predictor for one variant; statistics and training on familiar states only."""
-    torch.manual_seed(seed)
-    vcfg = dataclasses.replace(cfg, bonus=variant.bonus, code_n=variant.code_n)
-    bonus = make_bonus(vcfg, num_actions, torch.device("cpu"))
+    bonus = variant_bonus(variant, cfg, num_actions, seed)
     if hasattr(bonus, "idm"):
         bonus.idm.load_state_dict(idm.state_dict())
         bonus.idm.eval()
@@ -205,82 +178,66 @@ def run_variant(
     }
 
 
+def _seed_info(split: Split, idm: AttentionIDM, idm_curve: list[dict[str, float]], seed: int) -> dict[str, Any]:
+    """What one seed's data and IDM were: the split's sizes, the IDM's held-out accuracy, where it looks."""
+    with torch.no_grad():
+        held_loss, held_acc = idm.loss(split.familiar.idm_prev, split.familiar.idm_next, split.familiar.actions)
+    return {
+        "seed": seed,
+        "split_x": split.split_x,
+        "train": len(split.train),
+        "familiar": len(split.familiar),
+        "novel": len(split.novel),
+        "novel_never_seen": int(split.never_seen.sum()),
+        "idm_heldout_acc": held_acc.item(),
+        "idm_heldout_loss": held_loss.item(),
+        "attention_hit_familiar": attention_hits(idm, split.familiar),
+        "attention_hit_novel": attention_hits(idm, split.novel),
+        "idm_curve": idm_curve,
+    }
+
+
 # ---------------------------------------------------------------------------------------- runner
-def run_novelty(
-    source: str,
-    game: str,
-    settings: Settings,
-    out: Path,
-    idm_input: str = "gray84",
-    split_x: float | None = None,
-    variants: tuple[Variant, ...] = VARIANTS,
-    bonus_lr: float | None = None,
-    progress: bool = True,
-    log: Callable[[str], None] = print,
-    precision: str = "fp32",
-) -> dict[str, Any]:
-    """The whole experiment over ``settings.seeds``; writes novelty.json, novelty.md and novelty.png. The
-    IDM and every variant's nets run in ``precision`` (fp32, bf16 or auto, as ``train --precision``)."""
+def run_novelty(params: NoveltyParams, out: Path, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """The whole experiment over ``params.settings.seeds``; writes novelty.json, novelty.md and novelty.png.
+    The IDM and every variant's nets run in ``params.precision`` (fp32, bf16 or auto, as ``train
+    --precision``)."""
+    settings, variants = params.settings, params.variants
     out.mkdir(parents=True, exist_ok=True)
-    cfg = study_config(source, game, idm_input, precision, bonus_lr)
-    if source == "maze" and split_x is None:
-        split_x = MAZE_SPLIT_X
+    cfg = study_config(params.source, params.game, params.idm_input, params.precision, params.bonus_lr)
     rows: list[dict[str, Any]] = []
     seeds_info: list[dict[str, Any]] = []
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(settings.seeds) * len(variants), desc=f"novelty {source}", unit="run", dynamic_ncols=True)
+    bar = progress_bar(params.progress, len(settings.seeds) * len(variants), f"novelty {params.source}", "run")
     started = time.perf_counter()
-    for seed in settings.seeds:
-        t0 = time.perf_counter()
-        if source == "maze":
-            data, num_actions = collect_maze(seed, settings.transitions, idm_input)
-        else:
-            data, num_actions = collect_atari(game, seed, settings.transitions, idm_input)
-        split = split_by_position(data, split_x, settings.held_out, seed)
-        idm, idm_curve = train_idm(
-            split.train, num_actions, idm_input, settings.idm_steps, settings.idm_batch, cfg.idm_lr, seed, cfg.precision
+    for data in seed_splits(params, settings.seeds, settings.transitions, settings.held_out):
+        split, seed = data.split, data.seed
+        idm, idm_curve = train_familiar_idm(
+            split.train,
+            data.num_actions,
+            params.idm_input,
+            settings.idm_steps,
+            settings.idm_batch,
+            cfg.idm_lr,
+            seed,
+            cfg.precision,
         )
-        with torch.no_grad():
-            held_loss, held_acc = idm.loss(split.familiar.idm_prev, split.familiar.idm_next, split.familiar.actions)
-        seeds_info.append(
-            {
-                "seed": seed,
-                "split_x": split.split_x,
-                "train": len(split.train),
-                "familiar": len(split.familiar),
-                "novel": len(split.novel),
-                "novel_never_seen": int(split.never_seen.sum()),
-                "idm_heldout_acc": held_acc.item(),
-                "idm_heldout_loss": held_loss.item(),
-                "attention_hit_familiar": attention_hits(idm, split.familiar),
-                "attention_hit_novel": attention_hits(idm, split.novel),
-                "idm_curve": idm_curve,
-                "data_and_idm_seconds": time.perf_counter() - t0,
-            }
-        )
+        info = _seed_info(split, idm, idm_curve, seed)
+        info["data_and_idm_seconds"] = time.perf_counter() - data.started
+        seeds_info.append(info)
         log(
             f"seed {seed}: {len(split.train)} familiar training states, IDM held-out accuracy "
-            f"{held_acc.item():.2f}, attention on the agent (within one cell) familiar "
-            f"{seeds_info[-1]['attention_hit_familiar']:.2f} / novel {seeds_info[-1]['attention_hit_novel']:.2f}"
+            f"{info['idm_heldout_acc']:.2f}, attention on the agent (within one cell) familiar "
+            f"{info['attention_hit_familiar']:.2f} / novel {info['attention_hit_novel']:.2f}"
         )
         for variant in variants:
-            rows.append(run_variant(variant, split, idm, num_actions, cfg, settings, seed))
+            rows.append(run_variant(variant, split, idm, data.num_actions, cfg, settings, seed))
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(last=f"{variant.name} auc={rows[-1]['auc']:.2f}")
     if bar is not None:
         bar.close()
     result = {
-        "source": source,
-        "game": game if source == "atari" else "SpriteMaze (10x10)",
-        "idm_input": idm_input,
-        "precision": cfg.precision,
-        "settings": dataclasses.asdict(settings),
-        "bonus_lr": cfg.bonus_lr,
-        "idm_lr": cfg.idm_lr,
+        **params.header(cfg, settings),
         "seconds": time.perf_counter() - started,
         "seeds": seeds_info,
         "runs": rows,

@@ -4,16 +4,19 @@ One static file, openable offline: inline CSS, no script, no font or style sheet
 figures are the PNG files beside it, referenced by relative path. Tables carry ids (``table2``, ``runs``,
 ``aggregates``, ``poi``, ``hns-reference``, ``idm-training``, ``idm-files``) and row classes (``paper``,
 ``ours``, ``change``) so tests and readers can find them. The caveats (where short runs cannot speak to
-the paper's numbers) are shown at the top and again beside Table II.
+the paper's numbers) are shown at the top and again beside Table II. Paths are shown relative to the
+report, or by the runs folder's name (:func:`shown_path`): the page never names the machine it was made on.
 """
 
 from __future__ import annotations
 
 import html
+import os
 from pathlib import Path
 from typing import Any
 
 from ..fileio import write_text_atomic
+from .common.formats import format_steps
 
 PAGE = "index.html"
 
@@ -37,16 +40,28 @@ code { background: #f2f2f2; padding: 0 0.2em; }
 """
 
 
+def shown_root(report: dict[str, Any]) -> str:
+    """RUNS_ROOT as the page shows it: relative to the page's folder where the page lies inside it (the
+    default, RUNS_ROOT/report: ``..``), else by the folder's name alone (an absolute path would name a folder
+    on the machine that made the page, which a reader of the page does not have)."""
+    root = Path(report["runs_root"])
+    try:
+        resolved, out = root.resolve(), Path(report["out"]).resolve()
+    except OSError:
+        return root.name or str(root)
+    return os.path.relpath(resolved, out) if resolved in out.parents else (root.name or str(root))
+
+
+def shown_path(path: str, report: dict[str, Any]) -> str:
+    """A path from the report (a checkpoint's, the command line's) with RUNS_ROOT written as :func:`shown_root`."""
+    root = str(report["runs_root"])
+    if path == root or path.startswith(root.rstrip("/") + "/"):
+        return shown_root(report) + path[len(root.rstrip("/")) :]
+    return path
+
+
 def _e(text: Any) -> str:
     return html.escape(str(text), quote=True)
-
-
-def _steps(n: float | int) -> str:
-    n = float(n)
-    for unit, scale in (("G", 1e9), ("M", 1e6), ("k", 1e3)):
-        if abs(n) >= scale:
-            return f"{n / scale:.3g}{unit}"
-    return f"{n:.0f}"
 
 
 def _pct(x: float | None) -> str:
@@ -110,7 +125,8 @@ def _table2(report: dict[str, Any]) -> str:
         cells = "".join(f"<td>{row[g]:,}</td>" if g in row else "<td>-</td>" for g in games)
         body.append(
             f'<tr class="paper" data-method="{_e(method)}"><td>{_e(method)}</td>'
-            f'<td class="text">paper, Table II ({_steps(t["paper_budget_steps"])} steps, {t["paper_seeds"]} seeds)</td>'
+            f'<td class="text">paper, Table II ({format_steps(t["paper_budget_steps"])} steps, '
+            f"{t['paper_seeds']} seeds)</td>"
             f"{cells}</tr>"
         )
     for method in t["our_methods"]:
@@ -223,7 +239,7 @@ def _idm(report: dict[str, Any]) -> str:
     if report["idm_training"]:
         head = "<tr><th>game</th><th>method</th><th>seeds</th>"
         first = report["idm_training"][0]["at"]
-        head += "".join(f"<th>{_at_label(a['fraction'])} ({_steps(a['global_step'])})</th>" for a in first)
+        head += "".join(f"<th>{_at_label(a['fraction'])} ({format_steps(a['global_step'])})</th>" for a in first)
         rows = []
         for e in report["idm_training"]:
             cells = "".join(
@@ -249,7 +265,8 @@ def _idm(report: dict[str, Any]) -> str:
                 who = f"{run['game']} {run['method']} seed {run['seed']}" if run else "-"
                 rows.append(
                     f'<tr><td class="text"><code>{_e(f["file"])}</code></td><td class="text">{_e(who)}</td>'
-                    f'<td class="text"><code>{_e(r["checkpoint"])}</code></td><td>{r["global_step"]:,}</td>'
+                    f'<td class="text"><code>{_e(shown_path(r["checkpoint"], report))}</code></td>'
+                    f"<td>{r['global_step']:,}</td>"
                     f"<td>{_e(r['idm_input'] or '-')}</td><td>{_share(r['accuracy'])}</td>"
                     f"<td>{_e(_fmt(r['return_mean_100']))}</td><td>{_share(f['chance'])}</td>"
                     f"<td>{_share(f['majority'])}</td></tr>"
@@ -295,9 +312,9 @@ def render(report: dict[str, Any]) -> str:
         "<title>partaware report</title>",
         f"<style>{_CSS}</style></head><body>",
         "<h1>partaware report</h1>",
-        f"<p>{len(runs)} runs under <code>{_e(report['runs_root'])}</code>: games {_e(', '.join(games))}; "
+        f"<p>{len(runs)} runs under <code>{_e(shown_root(report))}</code>: games {_e(', '.join(games))}; "
         f"methods {_e(', '.join(methods))}."
-        + (f" Made by <code>{_e(report['command'])}</code>." if report.get("command") else "")
+        + (f" Made by <code>{_e(_shown_command(report))}</code>." if report.get("command") else "")
         + "</p>",
         '<section id="caveats"><h2>What these runs can and cannot say</h2>',
         _caveats(report),
@@ -332,6 +349,11 @@ def render(report: dict[str, Any]) -> str:
         "</body></html>",
     ]
     return "\n".join(s for s in sections if s) + "\n"
+
+
+def _shown_command(report: dict[str, Any]) -> str:
+    """The command line, RUNS_ROOT in it written as :func:`shown_root`."""
+    return " ".join(shown_path(word, report) for word in report["command"].split(" "))
 
 
 def write_page(out: Path | str, report: dict[str, Any]) -> Path:

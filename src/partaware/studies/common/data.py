@@ -3,8 +3,8 @@
 The data of the studies that measure a bonus without RL (``partaware novelty``, ``partaware stability``):
 transitions (s_t, a_t, s_{t+1}) from SpriteMaze or from an ALE game whose agent position is read from
 RAM, the 7x7 code cell of that position (and the oracle code built on it), and the split by the agent's
-x into familiar and novel states. It lives below the studies so that they share it without importing
-each other.
+x into familiar and novel states. It lives in the studies' shared room so that they share it without
+importing each other.
 """
 
 from __future__ import annotations
@@ -15,27 +15,35 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .bonus.attention import FRAME_PX as FRAME
-from .bonus.attention import MAP_SIDE as GRID
-from .bonus.attention import code_cell, oracle_code
-from .config import TrainConfig, resolve
-from .nets.precision import resolve_precision
+from ...bonus.attention import FRAME_PX as FRAME
+from ...bonus.attention import MAP_SIDE as GRID
+from ...bonus.attention import code_cell, oracle_code
+from ...config import TrainConfig, resolve
+from ...nets.precision import resolve_precision
 
 # FRAME, GRID, code_cell and oracle_code are the bonus layer's (the oracle-rnd bonus uses them too);
 # the studies take them from here with the data they describe.
 __all__ = [
     "FRAME",
     "GRID",
+    "MAZE_GAME",
     "MAZE_SPLIT_X",
     "Split",
     "Transitions",
     "code_cell",
+    "collect",
     "collect_atari",
     "collect_maze",
     "oracle_code",
     "split_by_position",
     "study_config",
 ]
+
+
+#: the game of the "maze" source (:func:`collect_maze` builds it with its own layout and placements)
+MAZE_GAME = "SpriteMaze"
+#: the maze's split: the frame's middle, between maze columns 4 and 5 of the 10x10 maze
+MAZE_SPLIT_X = 42.0
 
 
 @dataclass
@@ -99,7 +107,7 @@ def collect_maze(
     positions share a code cell with familiar ones (the split the report needs); the default
     training maze (7x7) has cells that coincide with the code grid.
     """
-    from .envs.maze import SpriteMazeVecEnv
+    from ...envs.maze import SpriteMazeVecEnv
 
     env = SpriteMazeVecEnv(num_envs, maze_size=maze_size, max_episode_steps=10**6, layout_seed=seed)
     rng = np.random.default_rng(seed)
@@ -133,7 +141,7 @@ def collect_maze(
 def collect_atari(game: str, seed: int, num: int, idm_input: str, num_envs: int = 8) -> tuple[Transitions, int]:
     """Random-policy transitions of an ALE game, the agent's position read from RAM (atari_ram.py), and
     the game's number of actions."""
-    from .envs.atari_ram import RamAtariVecEnv
+    from ...envs.atari_ram import RamAtariVecEnv
 
     env = RamAtariVecEnv(game, num_envs, with_rgb=idm_input == "rgb160")
     rng = np.random.default_rng(seed)
@@ -194,7 +202,7 @@ def study_config(source: str, game: str, idm_input: str, precision: str, bonus_l
     stability) uses: the game's (SpriteMaze for ``source="maze"``), on the CPU, in ``precision``."""
     cfg = resolve(
         TrainConfig(
-            game=game if source == "atari" else "SpriteMaze",
+            game=game if source == "atari" else MAZE_GAME,
             idm_input=idm_input,
             progress=False,
             device="cpu",
@@ -204,5 +212,9 @@ def study_config(source: str, game: str, idm_input: str, precision: str, bonus_l
     return cfg if bonus_lr is None else dataclasses.replace(cfg, bonus_lr=bonus_lr)
 
 
-#: the maze's split: the frame's middle, between maze columns 4 and 5 of the 10x10 maze
-MAZE_SPLIT_X = 42.0
+def collect(source: str, game: str, seed: int, num: int, idm_input: str) -> tuple[Transitions, int]:
+    """``num`` transitions of ``source`` ("maze": :func:`collect_maze`; "atari": :func:`collect_atari` of
+    ``game``) and the env's number of actions."""
+    if source == "maze":
+        return collect_maze(seed, num, idm_input)
+    return collect_atari(game, seed, num, idm_input)

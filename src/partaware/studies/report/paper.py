@@ -1,0 +1,99 @@
+"""The paper's published numbers that the report sets our runs beside, and the reference scores that
+normalise them."""
+
+from __future__ import annotations
+
+#: Table II's column order (the paper's six games, Section V-A).
+PAPER_GAME_ORDER = ("Zaxxon", "Hero", "Qbert", "Seaquest", "Solaris", "MontezumaRevenge")
+
+#: Table II of the paper ("Summary of Atari results. Each number is the final score throughout training,
+#: calculated as the mean of the last 100 episode rewards averaged over exactly three agents trained with
+#: different random seeds"), as printed. The Rainbow rows are the paper's citations [33] (epsilon-greedy),
+#: [6] (CTS), [7] (PixelCNN) and [13] (ICM); PPO+RND is [5] (Burda et al.'s RND); "Ours" is the paper's method.
+#: Checked twice, number by number, against the paper's text (seed/000_1a729894bf040d3f.txt, lines 866-875).
+PAPER_TABLE2: dict[str, dict[str, int]] = {
+    "Rainbow+ε-greedy": {
+        "Zaxxon": 15_101,
+        "Hero": 43_671,
+        "Qbert": 17_606,
+        "Seaquest": 16_044,
+        "Solaris": 1_792,
+        "MontezumaRevenge": 780,
+    },
+    "Rainbow+CTS": {
+        "Zaxxon": 10_559,
+        "Hero": 41_244,
+        "Qbert": 17_247,
+        "Seaquest": 27_027,
+        "Solaris": 1_622,
+        "MontezumaRevenge": 5_028,
+    },
+    "Rainbow+PixelCNN": {
+        "Zaxxon": 12_248,
+        "Hero": 44_286,
+        "Qbert": 17_293,
+        "Seaquest": 11_185,
+        "Solaris": 1_252,
+        "MontezumaRevenge": 4_652,
+    },
+    "Rainbow+ICM": {
+        "Zaxxon": 8_451,
+        "Hero": 45_974,
+        "Qbert": 18_603,
+        "Seaquest": 15_469,
+        "Solaris": 1_470,
+        "MontezumaRevenge": 2_795,
+    },
+    "PPO+RND": {
+        "Zaxxon": 23_489,
+        "Hero": 32_271,
+        "Qbert": 17_037,
+        "Seaquest": 23_245,
+        "Solaris": 1_172,
+        "MontezumaRevenge": 6_733,
+    },
+    "Ours": {
+        "Zaxxon": 26_572,
+        "Hero": 36_243,
+        "Qbert": 22_081,
+        "Seaquest": 30_331,
+        "Solaris": 2_128,
+        "MontezumaRevenge": 6_927,
+    },
+}
+#: The percentages Table II prints beside "Ours": the change of the paper's method over PPO+RND,
+#: 100 * (Ours - PPO+RND) / PPO+RND (five of the six agree with the printed scores to the printed digit,
+#: truncated; Seaquest's scores give +30.5%, the paper prints +30.3%).
+PAPER_PRINTED_CHANGE: dict[str, float] = {
+    "Zaxxon": 13.1,
+    "Hero": 12.3,
+    "Qbert": 29.6,
+    "Seaquest": 30.3,
+    "Solaris": 81.5,
+    "MontezumaRevenge": 2.8,
+}
+#: our bonus -> the Table II row it reproduces (the paper's baseline is reference RND's PPO, so is ours)
+PAPER_ROW_OF_BONUS = {"rnd": "PPO+RND", "part-rnd": "Ours"}
+#: The paper's budget: Table I reports 50M, 100M and 200M steps and Fig. 12's axis is "total environment
+#: steps"; the paper states no other, so Table II's scores are read as the end of 200M steps (like the
+#: `paper-table2` sweep preset, we read its steps as agent steps, 4 frames each).
+PAPER_BUDGET_STEPS = 200_000_000
+PAPER_SEEDS = 3
+
+#: Random and human reference scores of the Atari-57 benchmark, (random, human), for human-normalised
+#: scores (score - random) / (human - random). Source: Badia et al. 2020, "Agent57: Outperforming the Atari
+#: Human Benchmark", appendix (the table of random and human scores); the same values as DeepMind's DQN Zoo
+#: (dqn_zoo/atari_data.py). Mnih et al. 2015 (Nature DQN) measured them first; its human scores for some of
+#: these games are older ones and it has no Solaris, so the Atari-57 set is used for all six.
+HUMAN_REFERENCE: dict[str, tuple[float, float]] = {
+    "Seaquest": (68.4, 42_054.7),
+    "Qbert": (163.9, 13_455.0),
+    "Zaxxon": (32.5, 9_173.3),
+    "Hero": (1_027.0, 30_826.4),
+    "Solaris": (1_236.3, 12_326.7),
+    "MontezumaRevenge": (0.0, 4_753.3),
+}
+HUMAN_REFERENCE_SOURCE = (
+    "Atari-57 random and human scores of Badia et al. 2020 (Agent57), appendix; identical to DeepMind's "
+    "DQN Zoo (dqn_zoo/atari_data.py)"
+)

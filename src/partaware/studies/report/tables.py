@@ -1,0 +1,157 @@
+"""Table II (the paper's rows as printed beside ours) and the caveats that say where our runs cannot speak
+to the paper."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ...games import PAPER_GAMES
+from .paper import (
+    PAPER_BUDGET_STEPS,
+    PAPER_GAME_ORDER,
+    PAPER_PRINTED_CHANGE,
+    PAPER_ROW_OF_BONUS,
+    PAPER_SEEDS,
+    PAPER_TABLE2,
+)
+from .runs import Run, game_key, method_key
+from .summaries import format_steps, relative_change, score_summary
+
+
+def _caveat(kind: str, level: str, text: str) -> dict[str, str]:
+    return {"kind": kind, "level": level, "text": text}
+
+
+def _budget_caveat(runs: list[Run]) -> dict[str, str] | None:
+    budgets = sorted({r.cfg.total_steps for r in runs})
+    if not budgets or budgets[0] >= PAPER_BUDGET_STEPS:
+        return None
+    share = budgets[-1] / PAPER_BUDGET_STEPS
+    span = format_steps(budgets[0]) + (f"-{format_steps(budgets[-1])}" if len(budgets) > 1 else "")
+    return _caveat(
+        "budget",
+        "strong" if share < 0.25 else "note",
+        f"Budget: these runs trained for {span} environment steps each, "
+        f"{100 * budgets[0] / PAPER_BUDGET_STEPS:.3g}%"
+        + (f"-{100 * share:.3g}%" if len(budgets) > 1 else "")
+        + f" of the paper's {format_steps(PAPER_BUDGET_STEPS)} (Table I, Fig. 12). Their final scores are "
+        "scores early in training: they cannot confirm or refute the paper's Table II numbers, which are "
+        "final scores after 200M steps, nor the relative changes beside them.",
+    )
+
+
+def _setup_caveats(groups: dict[tuple[str, str], list[Run]], runs: list[Run]) -> list[dict[str, str]]:
+    """Where the seeds, the rollout protocol or the games differ from the paper's."""
+    out = []
+    seeds = sorted({len(rs) for rs in groups.values()})
+    if seeds and seeds != [PAPER_SEEDS]:
+        out.append(_caveat("seeds", "note", f"Seeds: the paper averages exactly {PAPER_SEEDS} seeds per cell; "
+                           f"here a cell has {', '.join(map(str, seeds))}."))  # fmt: skip
+    protocol = sorted({(r.cfg.num_envs, r.cfg.num_steps) for r in runs})
+    if protocol and protocol != [(128, 128)]:
+        shown = ", ".join(f"{e} x {s}" for e, s in protocol)
+        out.append(_caveat("protocol", "note", "Protocol: the paper uses 128 envs x 128 steps per rollout "
+                           f"(Section V-E); these runs use {shown}."))  # fmt: skip
+    others = sorted({g for (g, _) in groups if g not in PAPER_GAMES}, key=game_key)
+    if others:
+        text = (f"{', '.join(others)}: not one of the paper's games, so no published row to compare with and no "
+                "human reference score (left out of the aggregates).")  # fmt: skip
+        out.append(_caveat("games", "note", text))
+    return out
+
+
+def caveats(groups: dict[tuple[str, str], list[Run]], mixed: list[str], skipped: list[str]) -> list[dict[str, str]]:
+    """Sentences the page and table2.md show next to Table II: where these runs cannot speak to the paper."""
+    runs = [r for rs in groups.values() for r in rs]
+    budget = _budget_caveat(runs)
+    out = ([budget] if budget else []) + _setup_caveats(groups, runs)
+    unfinished = [f"{r.game} {r.method} seed {r.seed}" for r in runs if not r.finished]
+    if unfinished:
+        out.append(_caveat("unfinished", "strong", "Unfinished runs (final score taken where they stopped, before "
+                           f"their budget): {', '.join(unfinished)}."))  # fmt: skip
+    if mixed:
+        out.append(_caveat("mixed", "strong", "Mixed run set (--allow-mixed): " + "; ".join(mixed) + "."))
+    if skipped:
+        out.append(_caveat("skipped", "note", f"Left out, no episode finished yet: {', '.join(skipped)}."))
+    out.append(
+        _caveat(
+            "baselines",
+            "note",
+            "The paper's rows are its published numbers, copied as printed; the four Rainbow rows are "
+            "results the paper cites from other work ([33], [6], [7], [13]), not runs of this repository. Only "
+            "rnd (PPO+RND) and part-rnd (Ours) have counterparts here.",
+        )
+    )
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Table II
+def table2(groups: dict[tuple[str, str], list[Run]]) -> dict[str, Any]:
+    """Table II: the paper's six rows as printed, our rows (mean over seeds of the final score, 95% CI, seeds,
+    budget), and the relative change of part-rnd over rnd, the paper's (printed, and recomputed from its
+    scores) and ours."""
+    games = list(PAPER_GAME_ORDER) + sorted({g for (g, _) in groups if g not in PAPER_GAME_ORDER}, key=game_key)
+    methods = sorted({m for (_, m) in groups}, key=method_key)
+    ours = {m: {g: score_summary(groups[(g, m)]) for g in games if (g, m) in groups} for m in methods}
+    paper_change = {g: relative_change(PAPER_TABLE2["Ours"][g], PAPER_TABLE2["PPO+RND"][g]) for g in PAPER_GAME_ORDER}
+    our_change: dict[str, float | None] = {}
+    for g in games:
+        a, b = ours.get("part-rnd", {}).get(g), ours.get("rnd", {}).get(g)
+        if a is not None and b is not None:
+            our_change[g] = relative_change(a["mean"], b["mean"])
+    return {
+        "games": games,
+        "paper": PAPER_TABLE2,
+        "paper_budget_steps": PAPER_BUDGET_STEPS,
+        "paper_seeds": PAPER_SEEDS,
+        "paper_change_printed": PAPER_PRINTED_CHANGE,
+        "paper_change_recomputed": paper_change,
+        "ours": ours,
+        "our_methods": methods,
+        "paper_row_of_method": {m: PAPER_ROW_OF_BONUS.get(m) for m in methods},
+        "our_change": our_change,
+        "change_formula": "100 * (part-rnd - rnd) / |rnd|, of the means over seeds (the paper: (Ours - PPO+RND) / "
+        "PPO+RND)",
+    }
+
+
+def _pct(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:+.1f}%"
+
+
+def table2_markdown(report: dict[str, Any]) -> str:
+    t = report["table2"]
+    games = t["games"]
+    lines = [
+        "# Table II: final scores (mean of the last 100 episode returns at the end of training)",
+        "",
+        "| method | source | " + " | ".join(games) + " |",
+        "|---|---|" + "---|" * len(games),
+    ]
+    for method, row in t["paper"].items():
+        cells = [f"{row[g]:,}" if g in row else "-" for g in games]
+        lines.append(f"| {method} | paper, Table II | " + " | ".join(cells) + " |")
+    for method in t["our_methods"]:
+        cells = []
+        for g in games:
+            s = t["ours"][method].get(g)
+            cells.append("-" if s is None else f"{s['text']} ({s['detail']})")
+        lines.append(f"| {method} | this repo | " + " | ".join(cells) + " |")
+    printed = [_pct(t["paper_change_printed"].get(g)) for g in games]
+    recomputed = [_pct(t["paper_change_recomputed"].get(g)) for g in games]
+    mine = [_pct(t["our_change"].get(g)) if g in t["our_change"] else "-" for g in games]
+    lines.append(
+        "| Ours vs PPO+RND | paper, as printed | " + " | ".join(p if p != "n/a" else "-" for p in printed) + " |"
+    )
+    lines.append(
+        "| Ours vs PPO+RND | recomputed from the paper's scores | "
+        + " | ".join(p if p != "n/a" else "-" for p in recomputed)
+        + " |"
+    )
+    lines.append("| part-rnd vs rnd | this repo | " + " | ".join(mine) + " |")
+    lines += ["", f"Relative change: {t['change_formula']}.", ""]
+    for c in report["caveats"]:  # the strong ones (budget far below the paper's, unfinished, mixed) in bold
+        lines.append(f"- **{c['text']}**" if c["level"] == "strong" else f"- {c['text']}")
+    lines.append("")
+    return "\n".join(lines)
