@@ -1,4 +1,4 @@
-"""Issue 16: every command refuses bad input in one line, exit status 2, before any work, and touches
+"""Every command refuses bad input in one line, exit status 2, before any work, and touches
 nothing; the data-loss cases keep the user's files, the old run and the last good checkpoint."""
 
 from __future__ import annotations

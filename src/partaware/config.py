@@ -66,8 +66,9 @@ class TrainConfig:
     # --- experiment -------------------------------------------------------------------------
     game: str = _f(
         "Seaquest",
-        "ALE game: a short name (Seaquest, Qbert, Zaxxon, Hero, Solaris, "
-        "MontezumaRevenge), any ALE/<Name>-v5 id, or SpriteMaze (synthetic, CPU-fast)",
+        "the environment: an ALE game in any of ALE's spellings (Seaquest, MontezumaRevenge, mspacman, "
+        "ALE/MsPacman-v5, ...), SpriteMaze (synthetic, CPU-fast), a gymnasium id with image observations, or "
+        "module:factory returning a gymnasium env (docs/usage/environments.md)",
     )
     bonus: str = _f("rnd", "exploration bonus, by its registry name (partaware.bonus.registry)")
     # Where the bonus's code is found (what is learned is `bonus`); a plugin file that moved is named anew on resume.
