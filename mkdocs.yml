@@ -19,6 +19,7 @@ nav:
   - Install: install.md
   - Usage:
       - Train and the ablations: usage/train.md
+      - Rainbow (--agent rainbow): usage/rainbow.md
       - The run directory: usage/run-directory.md
       - Resume and start from a config: usage/resume.md
       - Environments: usage/environments.md

@@ -210,7 +210,13 @@ def test_every_commands_help_says_each_default_once_and_right(capsys):
 
 def test_train_help_shows_the_defaults_it_used_to_miss(capsys):
     options = _options(_help("train", capsys))
-    assert "(default: 1e-08)" in options["--adam-eps"]
+    assert "(default: ppo 1e-08, rainbow 0.00015)" in options["--adam-eps"]  # each family's, from config's tables
+    assert "(default: ppo 0.0001, rainbow 6.25e-05)" in options["--learning-rate"]
+    assert "(default: ppo 128, rainbow 1)" in options["--num-envs"]
+    assert "(default: ppo rnd, rainbow dopamine)" in options["--protocol"]
+    assert "(default: per --protocol: rnd 4500, dopamine 27000)" in options["--max-episode-steps"]
+    assert "ppo per --preset: dense 0.99, sparse 0.999; rainbow 0.99" in options["--gamma"]
+    assert options["--learning-starts"].endswith("(default: 20000)")
     assert "(default: 0)" in options["--torch-threads"]
     assert "dense 0.01, sparse 0.001" in options["--ent-coef"]
     assert "dense 0.99, sparse 0.999" in options["--gamma"]
@@ -238,20 +244,28 @@ def test_the_plan_of_a_bare_train_on_a_cpu_names_the_papers_budget_and_a_small_r
 
 
 def _read_lines_until(proc: subprocess.Popen, needle: str, timeout: float) -> list[str]:
-    """stdout lines of ``proc`` up to the one holding ``needle``, waiting at most ``timeout`` seconds for it."""
+    """stdout lines of ``proc`` up to the one holding ``needle``, waiting at most ``timeout`` seconds for it. The pipe
+    is read raw (``os.read``): a buffered ``readline`` may pull two lines at once, and the selector would then wait
+    for data that already arrived."""
+    import os
     import selectors
 
     lines: list[str] = []
+    pending = b""
+    fd = proc.stdout.fileno()
     with selectors.DefaultSelector() as sel:
-        sel.register(proc.stdout, selectors.EVENT_READ)
+        sel.register(fd, selectors.EVENT_READ)
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and sel.select(timeout=deadline - time.monotonic()):
-            line = proc.stdout.readline()
-            if not line:
+            chunk = os.read(fd, 65536)
+            if not chunk:
                 break
-            lines.append(line)
-            if needle in line:
-                break
+            pending += chunk
+            *complete, pending = pending.split(b"\n")
+            for raw in complete:
+                lines.append(raw.decode() + "\n")
+                if needle in lines[-1]:
+                    return lines
     return lines
 
 

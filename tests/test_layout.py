@@ -28,9 +28,9 @@ def test_public_names_and_a_user_bonus_through_the_registry():
     from partaware.bonus.base import REGISTRY, Bonus
     from partaware.bonus.frames import FrameBonus
     from partaware.bonus.registry import available, make_bonus, register
-    from partaware.config import TrainConfig
+    from partaware.config import TrainConfig, resolve
 
-    assert TrainConfig().bonus in available()
+    assert resolve(TrainConfig()).bonus in available()  # the default bonus, as a run resolves it
 
     @register("test-constant")
     class ConstantBonus(Bonus):

@@ -230,5 +230,5 @@ def test_a_bonus_names_the_agent_families_it_supports(tiny_cfg, clean_registry):
     class ReplayOnly(_Constant):
         agents = frozenset({"rainbow"})
 
-    with pytest.raises(ConfigError, match="works with the rainbow agent family, not ppo"):
+    with pytest.raises(ConfigError, match="works with --agent rainbow, not with --agent ppo"):
         registry.check_config(tiny_cfg(bonus="test-replay-only"))

@@ -37,12 +37,14 @@ def test_score_shape_non_negative_and_uses_next_frames(tiny_cfg):
     b = bonus.score(ro)
     assert b.shape == (ro.num_steps, ro.num_envs)
     assert (b >= 0).all() and torch.isfinite(b).all()
-    # Changing s_0 (never an s_{t+1}) does not change any bonus; changing s_T's last frame does.
-    before = bonus.score(ro)
+    # Changing s_0 (never an s_{t+1}) does not change any bonus; changing s_T's last frame does. Both sides are
+    # computed under the same input statistics (score would fold the rollout in once more and move them).
+    every = torch.arange(32)
+    before = bonus.errors(*bonus.inputs(ro, every)).view(8, 4)
     ro.obs[0] = 0
-    torch.testing.assert_close(bonus.errors(*bonus.inputs(ro, torch.arange(32))).view(8, 4)[0], before[0])
+    torch.testing.assert_close(bonus.errors(*bonus.inputs(ro, every)).view(8, 4), before)
     ro.obs[-1, :, -1] = 255 - ro.obs[-1, :, -1]
-    after = bonus.errors(*bonus.inputs(ro, torch.arange(32))).view(8, 4)
+    after = bonus.errors(*bonus.inputs(ro, every)).view(8, 4)
     assert not torch.allclose(after[-1], before[-1])
 
 

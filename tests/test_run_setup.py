@@ -264,7 +264,7 @@ def test_cli_resume_with_fewer_metrics_rows_than_the_checkpoint_is_refused(tmp_p
 _BLOCK_IN_SETUP = """
 import signal, sys
 from pathlib import Path
-import partaware.agents.ppo.trainer as trainer
+import partaware.run.lifecycle as trainer
 from partaware.cli import main
 
 real = trainer.write_run_files
@@ -309,7 +309,7 @@ def test_a_new_run_in_the_way_of_an_aside_copy_with_checkpoints_is_not_deleted(t
 # -- signals during setup ----------------------------------------------------------------------------------
 _SIGNAL_IN_SETUP = """
 import os, signal, sys
-import partaware.agents.ppo.trainer as trainer
+import partaware.run.lifecycle as trainer
 from partaware.cli import main
 
 real = trainer.write_run_files

@@ -8,7 +8,8 @@
 
 Every path here prepares its config as the CLI does (:func:`prepare_config`: the paper's presets filled in,
 every value validated, the bonus checked), and refuses an existing run directory unless asked to resume it
-or to overwrite it. :class:`Trainer` gives the loop one iteration at a time (:meth:`Trainer.iterate`);
+or to overwrite it. ``cfg.agent`` picks the family (``ppo``, ``rainbow``; :func:`trainer_class` gives its trainer
+class). :class:`Trainer` (PPO's) gives the loop one iteration at a time (:meth:`Trainer.iterate`);
 :func:`register` adds a bonus (``@register("my-bonus", replace=True)`` re-registers one on purpose, as a
 notebook cell run twice does); :func:`make_env` builds the environment a config names.
 """
@@ -17,13 +18,14 @@ from __future__ import annotations
 
 from typing import Any
 
+from .agents import trainer_class
 from .agents.ppo.trainer import Trainer
 from .bonus.registry import register
 from .config import TrainConfig
 from .envs import make_env
 from .run import prepare_config
 
-__all__ = ["TrainConfig", "Trainer", "prepare_config", "register", "make_env", "train"]
+__all__ = ["TrainConfig", "Trainer", "trainer_class", "prepare_config", "register", "make_env", "train"]
 
 
 def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False) -> dict[str, Any]:
@@ -35,9 +37,10 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False) ->
     ``overwrite``: replace an existing run directory (only a run directory: a folder with anything else in
     it is refused). Without either an existing, non-empty run directory raises
     :class:`~partaware.errors.ConfigError`. A SIGTERM or SIGINT stops the run resumably at the end of
-    an update (the returned row is then that update's). The environments are closed at the end.
+    an update (PPO) or of an agent step (Rainbow); the returned row is then the last one. The environments are
+    closed at the end.
     """
-    trainer = Trainer(cfg, resume=resume, overwrite=overwrite)
+    trainer = trainer_class(cfg.agent)(cfg, resume=resume, overwrite=overwrite)
     try:
         return trainer.train()
     finally:

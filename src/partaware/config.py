@@ -2,8 +2,11 @@
 
 Every hyperparameter has exactly one default, here. The CLI builds its flags from these fields (their
 ``help`` metadata becomes ``--help``), a run saves the fully resolved config as JSON, and ``--resume``
-reads it back. Values the paper ties to a game family (Section V-E) default to ``None`` and are filled
-in from :data:`PRESETS` by :func:`resolve`.
+reads it back. Values that depend on the agent family (``agent``: :data:`AGENT_DEFAULTS`), on the environment
+protocol (``protocol``: :data:`PROTOCOL_DEFAULTS`) or, for PPO, on the game family the paper ties them to
+(Section V-E: :data:`PRESETS`) default to ``None`` and are filled in by :func:`resolve`. A config.json written
+before the agent families existed has no ``agent`` and no ``protocol``: it reads as PPO with the rnd protocol,
+the values it spells out (its learning rate, its envs) as they were.
 
 Each field carries its role in its metadata: :data:`LEARNING` (it shapes what is learned; the default) or
 :data:`EXECUTION` (how or where the run executes), and whether ``--resume`` may change it. Every list of such
@@ -33,10 +36,13 @@ LEARNING = "learning"
 EXECUTION = "execution"
 
 
-def _f(default: Any, help: str, *, role: str = LEARNING, resume: bool = False, **kw: Any) -> Any:
-    """A field with its ``help`` (the CLI's ``--help``), its ``role`` (:data:`LEARNING` or :data:`EXECUTION`) and
-    whether ``--resume`` may change it (``resume``)."""
-    metadata = {"help": help, "role": role, "resume": resume, **kw}
+def _f(
+    default: Any, help: str, *, role: str = LEARNING, resume: bool = False, agent: str | None = None, **kw: Any
+) -> Any:
+    """A field with its ``help`` (the CLI's ``--help``), its ``role`` (:data:`LEARNING` or :data:`EXECUTION`),
+    whether ``--resume`` may change it (``resume``) and the one agent family that reads it (``agent``; None:
+    every family). A config of another family must leave such a field at its default (:func:`validate`)."""
+    metadata = {"help": help, "role": role, "resume": resume, "agent": agent, **kw}
     if isinstance(default, list):  # a mutable default: every config gets its own copy
         return field(default_factory=lambda: list(default), metadata=metadata)
     return field(default=default, metadata=metadata)
@@ -55,6 +61,24 @@ PRESETS: dict[str, dict[str, float]] = {
     "sparse": {"gamma": 0.999, "int_gamma": 0.99, "ent_coef": 0.001},
 }
 
+#: the agent families (``partaware.agents.<family>``) and the environment protocol each runs by default
+AGENTS: dict[str, str] = {"ppo": "rnd", "rainbow": "dopamine"}
+
+#: defaults that depend on the agent family (fields left None are filled by :func:`resolve`). PPO's are the
+#: paper's (Section V-E, reference RND); Rainbow's are Dopamine's ``rainbow.gin`` as Taiga et al. ran it
+#: (docs/usage/rainbow.md has the file and line of each).
+AGENT_DEFAULTS: dict[str, dict[str, Any]] = {
+    "ppo": {"bonus": "rnd", "num_envs": 128, "learning_rate": 1e-4, "adam_eps": 1e-8},
+    "rainbow": {"bonus": "none", "num_envs": 1, "learning_rate": 6.25e-5, "adam_eps": 1.5e-4, "gamma": 0.99},
+}
+
+#: defaults that depend on the environment protocol: reference RND caps an episode at 4,500 agent steps (18,000
+#: frames), Dopamine at 27,000 (run_experiment.py, max_steps_per_episode), stored as a terminal
+PROTOCOL_DEFAULTS: dict[str, dict[str, Any]] = {
+    "rnd": {"max_episode_steps": 4500},
+    "dopamine": {"max_episode_steps": 27_000},
+}
+
 #: cells of the attention IDM's 7x7 map (bonus/attention.py); n of Eq. 13 cannot exceed it
 ATTENTION_CELLS = 49
 
@@ -70,7 +94,15 @@ class TrainConfig:
         "ALE/MsPacman-v5, ...), SpriteMaze (synthetic, CPU-fast), a gymnasium id with image observations, or "
         "module:factory returning a gymnasium env (docs/usage/environments.md)",
     )
-    bonus: str = _f("rnd", "exploration bonus, by its registry name (partaware.bonus.registry)")
+    agent: str = _f(
+        "ppo",
+        "agent family: ppo (PPO, the paper's learner) or rainbow (Dopamine's Rainbow as Taiga et al. ran it: "
+        "C51, 3-step returns, prioritized replay, epsilon-greedy)",
+        choices=tuple(AGENTS),
+    )
+    bonus: str | None = _f(
+        None, "exploration bonus, by its registry name (partaware.bonus.registry; Rainbow runs only none for now)"
+    )
     # Where the bonus's code is found (what is learned is `bonus`); a plugin file that moved is named anew on resume.
     plugins: list[str] = _execution(
         [],
@@ -85,13 +117,28 @@ class TrainConfig:
         "auto",
         "hyperparameter family of Section V-E; auto picks sparse for Solaris and MontezumaRevenge, dense otherwise",
         choices=("auto", "dense", "sparse"),
+        agent="ppo",
     )
 
     # --- environment (docs/protocol.md, Section V-E) -----------------------------------------------
-    num_envs: int = _f(128, "parallel environments")
+    protocol: str | None = _f(
+        None,
+        "environment protocol: rnd (reference RND's: episodes capped at 4,500 agent steps, truncated) or dopamine "
+        "(Dopamine's Atari protocol: capped at 27,000, which Rainbow stores as a terminal); both run the same ALE "
+        "preprocessing (docs/protocol.md)",
+        choices=("rnd", "dopamine"),
+    )
+    num_envs: int | None = _f(
+        None,
+        "parallel environments (Rainbow keeps Dopamine's ratio of one update per 4 agent steps summed over the envs)",
+    )
     sticky_action_prob: float = _f(0.25, "probability that ALE repeats the previous action each frame")
     frame_skip: int = _f(4, "frames per agent step; the observation max-pools the last two")
-    max_episode_steps: int = _f(4500, "episode cap in agent steps (4500 = 18,000 frames, as reference RND)")
+    max_episode_steps: int | None = _f(
+        None,
+        "episode cap in agent steps (rnd's 4500 = 18,000 frames, as reference RND; dopamine's 27000 = "
+        "Dopamine's max_steps_per_episode, run_experiment.py)",
+    )
     env_threads: int = _execution(0, "ALE emulator threads (0 = the CPUs this process may use)")
     maze_size: int = _f(7, "SpriteMaze only: cells per side of the maze (2..16; the goal is the far corner)")
     # Both backends run the same protocol (execution), but their env states differ, so a resume keeps it.
@@ -105,54 +152,63 @@ class TrainConfig:
     )
 
     # --- PPO ----------------------------------------------------------------------------------
-    num_steps: int = _f(128, "rollout length per environment")
-    update_epochs: int = _f(4, "optimisation epochs per rollout")
-    num_minibatches: int = _f(4, "minibatches per epoch; num_envs*num_steps must divide by it")
+    num_steps: int = _f(128, "rollout length per environment", agent="ppo")
+    update_epochs: int = _f(4, "optimisation epochs per rollout", agent="ppo")
+    num_minibatches: int = _f(4, "minibatches per epoch; num_envs*num_steps must divide by it", agent="ppo")
     minibatch_order: str = _f(
         "envs",
         "how a rollout is cut into minibatches: envs = contiguous blocks of whole-trajectory envs in the same "
         "order every epoch (reference RND, ppo_agent.py:366-395); shuffle = a random permutation of all "
         "samples each epoch (CleanRL)",
         choices=("envs", "shuffle"),
+        agent="ppo",
     )
-    learning_rate: float = _f(1e-4, "Adam learning rate of the policy")
-    adam_eps: float = _f(1e-8, "Adam epsilon of the policy (reference RND: TensorFlow's default 1e-8; CleanRL: 1e-5)")
-    anneal_lr: bool = _f(False, "anneal the policy learning rate linearly to 0 (paper: constant)")
-    clip_coef: float = _f(0.1, "PPO ratio clip")
-    clip_vloss: bool = _f(False, "clip the value loss like the policy ratio (reference RND: no)")
-    ent_coef: float | None = _f(None, "entropy coefficient")
-    vf_coef: float = _f(1.0, "value-loss coefficient (each head's loss is 0.5*MSE)")
+    learning_rate: float | None = _f(None, "Adam learning rate of the agent's network")
+    adam_eps: float | None = _f(
+        None,
+        "Adam epsilon of the agent's network (ppo: reference RND's TensorFlow default, CleanRL uses 1e-5; "
+        "rainbow: TensorFlow's epsilon-hat, which Rainbow's Adam applies as TensorFlow does)",
+    )
+    anneal_lr: bool = _f(False, "anneal the policy learning rate linearly to 0 (paper: constant)", agent="ppo")
+    clip_coef: float = _f(0.1, "PPO ratio clip", agent="ppo")
+    clip_vloss: bool = _f(False, "clip the value loss like the policy ratio (reference RND: no)", agent="ppo")
+    ent_coef: float | None = _f(None, "entropy coefficient", agent="ppo")
+    vf_coef: float = _f(1.0, "value-loss coefficient (each head's loss is 0.5*MSE)", agent="ppo")
     max_grad_norm: float = _f(
         0.0,
         "global gradient-norm clip of the policy update, 0 = none (reference RND computes a clipped copy "
         "and applies the unclipped gradients, so in effect it never clips; CleanRL: 0.5)",
+        agent="ppo",
     )
-    gamma: float | None = _f(None, "extrinsic discount gamma_E")
-    int_gamma: float | None = _f(None, "intrinsic discount gamma_I")
-    gae_lambda: float = _f(0.95, "GAE lambda for both heads")
-    ext_coef: float = _f(2.0, "weight of the extrinsic advantage")
-    int_coef: float = _f(1.0, "weight of the intrinsic advantage")
+    gamma: float | None = _f(None, "extrinsic discount gamma_E (Rainbow: its one discount)")
+    int_gamma: float | None = _f(None, "intrinsic discount gamma_I", agent="ppo")
+    gae_lambda: float = _f(0.95, "GAE lambda for both heads", agent="ppo")
+    ext_coef: float = _f(2.0, "weight of the extrinsic advantage", agent="ppo")
+    int_coef: float = _f(1.0, "weight of the intrinsic advantage", agent="ppo")
     norm_adv: bool = _f(
         False,
         "normalise the combined advantage per minibatch (reference RND: no, it feeds "
         "int_coef * A_int + ext_coef * A_ext as it is; CleanRL: yes)",
+        agent="ppo",
     )
-    target_kl: float | None = _f(None, "stop the epoch loop early past this approx KL (off by default)")
+    target_kl: float | None = _f(None, "stop the epoch loop early past this approx KL (off by default)", agent="ppo")
 
     # --- bonus (RND, Section V-C) -------------------------------------------------------------
     bonus_lr: float = _f(1e-4, "Adam learning rate of the RND predictor")
-    update_proportion: float = _f(0.25, "share of each minibatch the RND predictor trains on")
+    update_proportion: float = _f(0.25, "share of each minibatch the RND predictor trains on", agent="ppo")
     obs_norm_init_iters: int = _f(
         50,
         "random-agent rollouts (of --num-steps per env) that initialise the observation normaliser before "
         "learning (reference: 50); their --num-envs x --num-steps x this many agent steps come on top of "
         "--total-steps, which counts the learner's steps only",
+        agent="ppo",
     )
     reset_after_obs_init: bool = _f(
         True,
         "reset the envs after the random-agent phase, so the learner's episodes start from the game's "
         "start (reference RND: its first rollout step resets every env, ppo_agent.py:418-420); "
         "--no-reset-after-obs-init continues the random agent's episodes",
+        agent="ppo",
     )
     obs_clip: float = _f(5.0, "normalised observations are clipped to [-obs_clip, obs_clip]")
 
@@ -178,6 +234,34 @@ class TrainConfig:
     # --- ICM (Pathak et al. 2017; the Rainbow+ICM row of Table II) ------------------------------
     icm_beta: float = _f(0.2, "ICM's loss is (1 - beta) * L_inverse + beta * L_forward (Pathak's beta: 0.2)")
 
+    # --- Rainbow (Dopamine's rainbow.gin as Taiga et al. ran it; docs/usage/rainbow.md) ---------------
+    num_atoms: int = _f(51, "Rainbow: atoms of the C51 return distribution", agent="rainbow")
+    v_max: float = _f(10.0, "Rainbow: the support of the return distribution is [-v_max, v_max]", agent="rainbow")
+    n_step: int = _f(3, "Rainbow: steps of the multi-step return, built when a batch is sampled", agent="rainbow")
+    replay_capacity: int = _f(1_000_000, "Rainbow: transitions the replay memory holds", agent="rainbow")
+    replay_batch_size: int = _f(32, "Rainbow: transitions per update", agent="rainbow")
+    learning_starts: int = _f(
+        20_000,
+        "Rainbow: updates start once the replay has had more than this many adds (Dopamine's "
+        "min_replay_history; epsilon stays 1 for this many agent steps)",
+        agent="rainbow",
+    )
+    update_period: int = _f(4, "Rainbow: one update every this many agent steps (summed over envs)", agent="rainbow")
+    target_update_period: int = _f(
+        8_000, "Rainbow: the target network is synced every this many agent steps", agent="rainbow"
+    )
+    epsilon_train: float = _f(0.01, "Rainbow: epsilon at the end of its linear decay", agent="rainbow")
+    epsilon_decay_steps: int = _f(
+        250_000, "Rainbow: agent steps over which epsilon decays from 1 to --epsilon-train", agent="rainbow"
+    )
+    epsilon_eval: float = _f(0.001, "Rainbow: epsilon of evaluation (eval, videos)", agent="rainbow")
+    iteration_steps: int = _execution(
+        10_000,
+        "Rainbow: agent steps per iteration (one metrics row; a checkpoint every --checkpoint-every iterations)",
+        agent="rainbow",
+        resume=False,
+    )
+
     # --- system -------------------------------------------------------------------------------
     device: str = _execution("auto", "torch device: auto, cpu, cuda, cuda:1, ...")
     torch_threads: int = _execution(0, "torch intra-op threads (0 = OMP_NUM_THREADS, else the CPUs this may use)")
@@ -192,7 +276,9 @@ class TrainConfig:
         choices=("fp32", "bf16", "auto"),
         resume=True,
     )
-    checkpoint_every: int = _execution(10, "write a checkpoint every this many updates (and at the end)")
+    checkpoint_every: int = _execution(
+        10, "write a checkpoint every this many iterations (PPO: updates; Rainbow: --iteration-steps) and at the end"
+    )
     keep_checkpoints: int = _execution(3, "how many recent checkpoints to keep")
     progress: bool = _execution(True, "show a progress bar")
 
@@ -257,12 +343,24 @@ def preset_for(game: str) -> str:
 
 
 def resolve(cfg: TrainConfig) -> TrainConfig:
-    """Fill preset-dependent values and the default run directory; return a new config."""
-    preset = preset_for(cfg.game) if cfg.preset == "auto" else cfg.preset
-    values = {k: v for k, v in PRESETS[preset].items() if getattr(cfg, k) is None}
-    out = dataclasses.replace(cfg, preset=preset, **values)
+    """Fill the values left None from the agent family's defaults (:data:`AGENT_DEFAULTS`), its protocol's
+    (:data:`PROTOCOL_DEFAULTS`) and, for PPO, the Section V-E preset; then the default run directory. Returns a
+    new config; an unknown agent is left for :func:`validate` to refuse."""
+    if cfg.agent not in AGENTS:
+        return cfg
+    values: dict[str, Any] = {k: v for k, v in AGENT_DEFAULTS[cfg.agent].items() if getattr(cfg, k) is None}
+    protocol = cfg.protocol if cfg.protocol is not None else AGENTS[cfg.agent]
+    values["protocol"] = protocol
+    if protocol in PROTOCOL_DEFAULTS:
+        values.update({k: v for k, v in PROTOCOL_DEFAULTS[protocol].items() if getattr(cfg, k) is None})
+    if cfg.agent == "ppo":  # the preset's discounts and entropy are PPO's (Rainbow: one gamma for every game)
+        preset = preset_for(cfg.game) if cfg.preset == "auto" else cfg.preset
+        values["preset"] = preset
+        values.update({k: v for k, v in PRESETS[preset].items() if getattr(cfg, k) is None})
+    out = dataclasses.replace(cfg, **values)
     if out.run_dir is None:
-        out = dataclasses.replace(out, run_dir=str(Path("runs") / f"{short_name(out.game)}-{out.bonus}-s{out.seed}"))
+        method = out.bonus if out.agent == "ppo" else f"{out.agent}-{out.bonus}"
+        out = dataclasses.replace(out, run_dir=str(Path("runs") / f"{short_name(out.game)}-{method}-s{out.seed}"))
     return out
 
 
@@ -307,7 +405,12 @@ def validate(cfg: TrainConfig) -> None:
         if not ok:
             raise ConfigError(msg)
 
+    need(cfg.agent in AGENTS, f"--agent {cfg.agent!r}: choose from {', '.join(AGENTS)}")
     _check_each_field(cfg)
+    _check_family(cfg)
+    if cfg.agent == "rainbow":
+        _check_rainbow(cfg)
+        check_replay_memory(cfg)
     for name, high in _POSITIVE_INTS.items():
         checks.check_int(name, getattr(cfg, name), 1, high)
     checks.check_seed("seed", cfg.seed, cfg.num_envs)
@@ -318,12 +421,12 @@ def validate(cfg: TrainConfig) -> None:
         "ALE's frame counter holds (2**31)",
     )
     need(
-        cfg.batch_size % cfg.num_minibatches == 0,
+        cfg.agent != "ppo" or cfg.batch_size % cfg.num_minibatches == 0,
         f"num_envs*num_steps = {cfg.batch_size} does not divide into {cfg.num_minibatches} minibatches; "
         "change --num-minibatches, --num-envs or --num-steps",
     )
     need(
-        cfg.minibatch_order != "envs" or cfg.num_envs % cfg.num_minibatches == 0,
+        cfg.agent != "ppo" or cfg.minibatch_order != "envs" or cfg.num_envs % cfg.num_minibatches == 0,
         f"--minibatch-order envs cuts the {cfg.num_envs} envs into {cfg.num_minibatches} minibatches of whole "
         "envs, so --num-envs must divide by --num-minibatches (or pass --minibatch-order shuffle)",
     )
@@ -363,7 +466,74 @@ def validate(cfg: TrainConfig) -> None:
     )
     checks.check_device("device", cfg.device)
     # The bonus's own checks (an RGB rollout among them) are its class's: partaware.bonus.registry.check_config.
-    check_rollout_memory(cfg, with_rgb=False)
+    if cfg.agent == "ppo":
+        check_rollout_memory(cfg, with_rgb=False)
+
+
+def _default(f: dataclasses.Field[Any]) -> Any:
+    return f.default_factory() if f.default is dataclasses.MISSING else f.default  # type: ignore[misc]
+
+
+def _check_family(cfg: TrainConfig) -> None:
+    """A setting of one agent family is refused in a config of another (it would be silently ignored): it must
+    stay at its default."""
+    for f in dataclasses.fields(cfg):
+        family = f.metadata.get("agent")
+        if family is None or family == cfg.agent:
+            continue
+        if getattr(cfg, f.name) != _default(f):
+            raise ConfigError(
+                f"{checks.flag(f.name)} is a setting of --agent {family}; --agent {cfg.agent} does not use it"
+            )
+
+
+def _check_rainbow(cfg: TrainConfig) -> None:
+    """Rainbow's own settings: counts in range, a replay memory that holds a batch, learning that starts within
+    the budget (an exact copy of Dopamine's rule: the replay must have had more adds than --learning-starts)."""
+
+    def need(ok: bool, msg: str) -> None:
+        if not ok:
+            raise ConfigError(msg)
+
+    checks.check_int("num_atoms", cfg.num_atoms, 2, 10_000)
+    checks.check_int("n_step", cfg.n_step, 1, 1_000)
+    checks.check_int("replay_batch_size", cfg.replay_batch_size, 1, 1_000_000)
+    checks.check_int("replay_capacity", cfg.replay_capacity, 1, 10**9)
+    checks.check_int("learning_starts", cfg.learning_starts, 0, 10**13)
+    for name in ("update_period", "target_update_period", "epsilon_decay_steps", "iteration_steps"):
+        checks.check_int(name, getattr(cfg, name), 1, 10**13)
+    need(cfg.v_max > 0, f"--v-max must be > 0, got {cfg.v_max}")
+    for name in ("epsilon_train", "epsilon_eval"):
+        value = getattr(cfg, name)
+        need(0.0 <= value <= 1.0, f"{checks.flag(name)} must be in [0, 1], got {value}")
+    need(
+        cfg.replay_capacity >= cfg.replay_batch_size,
+        f"--replay-capacity {cfg.replay_capacity:,} is smaller than a batch (--replay-batch-size "
+        f"{cfg.replay_batch_size}); the replay memory must hold at least one batch",
+    )
+    # each env writes its own segment of the memory: a stack (4 frames), an n-step window and its next stack
+    per_env = cfg.replay_capacity // cfg.num_envs
+    need(
+        per_env >= 2 * (4 + cfg.n_step),
+        f"--replay-capacity {cfg.replay_capacity:,} over {cfg.num_envs} envs leaves {per_env} slots per env; each "
+        f"needs at least {2 * (4 + cfg.n_step)} (two stacks and a {cfg.n_step}-step window)",
+    )
+    need(
+        cfg.learning_starts < cfg.total_steps,
+        f"--learning-starts {cfg.learning_starts:,} is not below the budget --total-steps {cfg.total_steps:,}: "
+        "the agent would never learn",
+    )
+    need(
+        cfg.learning_starts < cfg.replay_capacity,
+        f"--learning-starts {cfg.learning_starts:,} is not below --replay-capacity {cfg.replay_capacity:,}: the "
+        "replay memory could never hold enough to start",
+    )
+
+
+def check_replay_memory(cfg: TrainConfig) -> None:
+    """Rainbow's replay memory (one 84x84 uint8 frame per transition, frames shared between stacks) is
+    allocated in one piece: refuse one that cannot fit before numpy tries."""
+    checks.check_memory(f"a replay memory of {cfg.replay_capacity:,} transitions", cfg.replay_capacity * (84 * 84 + 10))
 
 
 def check_rollout_memory(cfg: TrainConfig, with_rgb: bool) -> None:

@@ -149,6 +149,7 @@ class NoBonus(Bonus):
     """``none``: plain PPO through the same loop; the intrinsic head learns to predict zero."""
 
     name = "none"
+    agents = frozenset({"ppo", "rainbow"})
     needs_input_stats = False
 
     def score(self, rollout: Transitions) -> torch.Tensor:

@@ -36,9 +36,6 @@ __all__ = [
     "make_bonus",
 ]
 
-#: the agent family a config trains when it names none (TrainConfig has no ``agent`` field yet)
-DEFAULT_AGENT = "ppo"
-
 
 def available() -> list[str]:
     return sorted(REGISTRY)
@@ -134,11 +131,12 @@ def check_config(cfg: TrainConfig, *, new_run: bool = True) -> None:
     will read are what they claim to be. One ConfigError (or CheckpointError) line."""
     load_plugins(cfg.plugins)
     cls = bonus_class(cfg.bonus)
-    agent = getattr(cfg, "agent", DEFAULT_AGENT)
-    if agent not in cls.agents:
-        raise ConfigError(
-            f"--bonus {cfg.bonus} works with the {', '.join(sorted(cls.agents))} agent family, not {agent}"
-        )
+    if cfg.agent not in cls.agents:
+        works_with = f"--bonus {cfg.bonus} works with --agent {' or '.join(sorted(cls.agents))}"
+        supported = [name for name in available() if cfg.agent in REGISTRY[name].agents]
+        if len(supported) == 1:  # Rainbow today: bonuses on it come later
+            raise ConfigError(f"--agent {cfg.agent} supports only --bonus {supported[0]} for now; {works_with}")
+        raise ConfigError(f"{works_with}, not with --agent {cfg.agent}")
     if cls.uses_rgb(cfg):
         check_rollout_memory(cfg, with_rgb=True)
     cls.check_config(cfg)

@@ -26,7 +26,9 @@ def _add_eval_parser(sub: Any) -> None:
         help="play a trained agent for N full episodes under its training protocol: scores with a bootstrap CI, video",
         description="Load the newest good checkpoint of a run (or one checkpoint file) and play N full episodes "
         "under the run's own protocol: the same sticky actions, frame skip and episode cap, raw (unclipped) "
-        "scores. Each of the parallel envs plays a fixed quota of episodes, so short episodes are not favoured. "
+        "scores. A PPO run samples its policy, as in training; a Rainbow run acts epsilon-greedily at the run's "
+        "epsilon_eval (train --epsilon-eval, 0.001 by default), as Dopamine evaluates. Each of the parallel envs "
+        "plays a fixed quota of episodes, so short episodes are not favoured. "
         "Prints the mean, median, min and max of the returns, a bootstrap 95% CI of the mean and the episode "
         "lengths; --json also writes them with the episodes' returns and lengths, the protocol and, where the "
         "env reports positions (SpriteMaze, --env-backend ram), the visit counts.",
@@ -35,7 +37,12 @@ def _add_eval_parser(sub: Any) -> None:
         "path", metavar="RUN_OR_CHECKPOINT", type=existing_path, help="a run directory or a checkpoint file"
     )
     ev.add_argument("--episodes", type=int_arg("episodes", 1, 100_000), default=10, help="full episodes to play")
-    ev.add_argument("--greedy", action="store_true", help="take the policy's most likely action instead of sampling it")
+    ev.add_argument(
+        "--greedy",
+        action="store_true",
+        help="always the best action: PPO takes its policy's most likely action instead of sampling it; Rainbow "
+        "takes the argmax of its Q-values (epsilon 0 instead of the run's epsilon_eval)",
+    )
     ev.add_argument(
         "--num-envs", type=int_arg("num_envs", 1, 1024), default=8, help="envs played side by side (at most --episodes)"
     )
@@ -50,7 +57,8 @@ def _add_eval_parser(sub: Any) -> None:
         "--overlay",
         action="store_true",
         help="in the video and the strip, draw the IDM's attention alpha (Eq. 10-11) as a heat map and the code "
-        "z cells (Eq. 13) as boxes over each frame (runs with an IDM: part-rnd, soft-rnd, feature-rnd)",
+        "z cells (Eq. 13) as boxes over each frame (PPO runs with an IDM: part-rnd, soft-rnd, feature-rnd; a "
+        "Rainbow run has none)",
     )
     ev.add_argument(
         "--frames-png",
@@ -114,8 +122,9 @@ def _add_heatmap_parser(sub: Any) -> None:
         help="where the agents go: visit-count heat maps side by side (Fig. 14) and trajectories (Fig. 13a)",
         description="For each RUN, draw how often its agent was in each place as a log-scaled heat map over a "
         "frame of the game (Fig. 14), runs side by side; --trajectories K adds a row with the paths of K played "
-        "episodes in one room (Fig. 13a). Positions exist only for SpriteMaze and for ALE runs trained with "
-        "--env-backend ram (Seaquest, Qbert, Zaxxon, Hero, MontezumaRevenge).",
+        "episodes in one room (Fig. 13a). PPO and Rainbow runs alike (a Rainbow run's episodes are played "
+        "epsilon-greedily at the run's epsilon_eval). Positions exist only for SpriteMaze and for ALE runs trained "
+        "with --env-backend ram (Seaquest, Qbert, Zaxxon, Hero, MontezumaRevenge).",
     )
     hm.add_argument(
         "runs",
@@ -149,7 +158,12 @@ def _add_heatmap_parser(sub: Any) -> None:
         default=0,
         help="also play this many episodes per run and draw their paths in the room (Fig. 13a)",
     )
-    hm.add_argument("--greedy", action="store_true", help="played episodes take the most likely action")
+    hm.add_argument(
+        "--greedy",
+        action="store_true",
+        help="played episodes take the best action: PPO its policy's most likely one, Rainbow the argmax of its "
+        "Q-values (epsilon 0 instead of the run's epsilon_eval)",
+    )
     hm.add_argument(
         "--seed", type=seed_arg(), default=0, help="seed of the played episodes and of the background frame"
     )
@@ -249,8 +263,11 @@ def _add_report_parser(sub: Any) -> None:
         "report.json (every number), table2.md, and PNG figures: learning curves as Fig. 12 (mean over seeds, "
         "min-max band), final scores as Table II beside the paper's six rows, human-normalised IQM, optimality "
         "gap, performance profiles and P(part-rnd > rnd) with rliable, and the IDM's accuracy over training. "
-        "Runs whose protocol differs (num_envs, num_steps, frame skip, sticky actions, episode cap; the budget "
-        "within a game) or whose settings differ within one game and bonus are refused unless --allow-mixed.",
+        "A method is the agent family and its bonus (PPO runs by their bonus, Rainbow runs as rainbow or "
+        "rainbow+BONUS, beside the paper's Rainbow+epsilon-greedy row); every row names the protocol it ran under, "
+        "and one method under two protocols is two rows. Runs of one family and protocol whose settings differ "
+        "(num_envs, num_steps, frame skip, sticky actions, episode cap; the budget within a game) or whose settings "
+        "differ within one game and method are refused unless --allow-mixed.",
     )
     rep.add_argument("runs_root", metavar="RUNS_ROOT", help="folder holding the run directories (searched recursively)")
     rep.add_argument(

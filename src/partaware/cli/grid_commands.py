@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ..config import AGENTS
 from ..errors import ConfigError, UsageError
 from .parsing import float_arg, game_arg, input_file_arg, int_arg, out_dir_arg, seed_arg
 
@@ -59,6 +60,17 @@ def _add_compare_parser(sub: Any) -> None:
         default=None,
         help=f"bonuses to compare, from {', '.join(available())} or registered by a --train-arg=--plugin=SPEC "
         f"(default: {' '.join(compare.DEFAULT_BONUSES)}; with --plot-only: those found)",
+    )
+    p.add_argument(
+        "--agents",
+        nargs="+",
+        choices=tuple(AGENTS),
+        metavar="A",
+        default=None,
+        help=f"agent families, each run with each --bonus it supports: {', '.join(AGENTS)} (default: ppo). A "
+        "Rainbow run is OUT/rainbow-<bonus>-s<seed>, its row rainbow (no bonus) or rainbow+<bonus>; its replay and "
+        "schedules are scaled to the budget (replay 50,000, learning from 1,000 adds; --train-arg overrides), "
+        "and a --train-arg of one family (--num-steps is PPO's) reaches that family's runs only",
     )
     p.add_argument(
         "--seeds",
@@ -146,11 +158,22 @@ def _add_sweep_parser(sub: Any) -> None:
         "--file",
         type=input_file_arg("file"),
         default=None,
-        help="a sweep file (.toml, or .yaml): preset, games, bonuses, seeds, set = {field = value or [values]}, "
-        "[[variants]]",
+        help="a sweep file (.toml, or .yaml): preset, games, bonuses, agents, seeds, set = {field = value or "
+        "[values]}, [[variants]]",
     )
     p.add_argument("--game", nargs="+", type=game_arg, metavar="G", default=None, help="games (an axis)")
     p.add_argument("--bonus", nargs="+", metavar="B", default=None, help="bonuses (an axis), any registered name")
+    p.add_argument(
+        "--agents",
+        nargs="+",
+        choices=tuple(AGENTS),
+        metavar="A",
+        default=None,
+        help=f"agent families (an axis over the bonuses): {', '.join(AGENTS)} (default: ppo). A setting of one "
+        "family (--set num_steps=64 is PPO's, --set replay_capacity=50000 Rainbow's) applies to that family's "
+        "trials only; a bonus an agent does not support (rainbow runs bonus none) is left out for it, with a "
+        "note. Trial names name a family other than ppo: Seaquest-rainbow-none-s1",
+    )
     p.add_argument("--seeds", nargs="+", type=seed_arg("seeds"), metavar="S", default=None, help="seeds (an axis)")
     p.add_argument(
         "--set",
@@ -196,6 +219,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         file=None if args.file is None else Path(args.file),
         games=args.game,
         bonuses=args.bonus,
+        agents=None if args.agents is None else tuple(args.agents),
         seeds=args.seeds,
         sets=tuple(args.set),
         plugins=tuple(args.plugin),
@@ -237,6 +261,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     params = CompareParams(
         game=args.game,
         bonuses=args.bonus,
+        agents=None if args.agents is None else tuple(args.agents),
         seeds=args.seeds,
         total_steps=args.total_steps,
         num_envs=args.num_envs,

@@ -13,7 +13,7 @@ from typing import Any
 
 from .. import checks
 from ..checks import flag
-from ..config import PRESETS, TrainConfig
+from ..config import AGENT_DEFAULTS, AGENTS, PRESETS, PROTOCOL_DEFAULTS, TrainConfig
 from ..errors import ConfigError, UsageError
 
 #: an argparse ``type``: text in, a checked value out, ArgumentTypeError for a bad one
@@ -138,33 +138,78 @@ def add_progress_flag(p: argparse.ArgumentParser, what: str = "the progress bar"
 
 
 # -- the flags of `train`, one per TrainConfig field ---------------------------------------------------
+#: the ``--help`` sections of train's config flags, by the family a field belongs to (its ``agent`` metadata)
+FLAG_GROUPS: dict[str | None, tuple[str, str]] = {
+    None: ("settings of every agent", "the game, the bonus, the environment protocol, the budget and the system"),
+    "ppo": ("PPO (--agent ppo only)", "refused with --agent rainbow unless left at their defaults"),
+    "rainbow": (
+        "Rainbow (--agent rainbow only)",
+        "their defaults are Dopamine's rainbow.gin as Taiga et al. ran it (docs/usage/rainbow.md gives each one's "
+        "source); refused with --agent ppo unless left at their defaults",
+    ),
+}
+
+
+def _number(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def _family_default(name: str) -> str | None:
+    """How ``--help`` says the default of a field that :func:`partaware.config.resolve` fills per agent family
+    (for PPO, per preset) or per protocol, read from those tables: ``ppo 128, rainbow 1``; None for another."""
+    if name == "protocol":
+        return ", ".join(f"{agent} {protocol}" for agent, protocol in AGENTS.items())
+    if all(name in values for values in PROTOCOL_DEFAULTS.values()):
+        per = ", ".join(f"{protocol} {_number(values[name])}" for protocol, values in PROTOCOL_DEFAULTS.items())
+        return f"per --protocol: {per}"
+    presets = None
+    if all(name in values for values in PRESETS.values()):
+        presets = "per --preset: " + ", ".join(f"{preset} {_number(v[name])}" for preset, v in PRESETS.items())
+    parts = []
+    for agent, values in AGENT_DEFAULTS.items():
+        if name in values:
+            parts.append(f"{agent} {_number(values[name])}")
+        elif agent == "ppo" and presets is not None:
+            parts.append(f"ppo {presets}")
+    if not parts:
+        return None
+    if parts == [f"ppo {presets}"]:  # a PPO-only field (its section says so)
+        return presets
+    return ("; " if presets else ", ").join(parts)
+
+
 def _field_help(f: dataclasses.Field[Any]) -> str:
     """A field's ``--help``: its help text and its one default (the flags carry ``SUPPRESS``, so the formatter
-    adds none); a preset's field shows the value each preset gives it."""
+    adds none); a field whose default depends on the agent, its preset or the protocol shows each one's."""
     help_text = f.metadata.get("help", "").replace("%", "%%")
+    if f.metadata.get("agent") == "rainbow":  # under the Rainbow heading, "Rainbow: " says it twice
+        help_text = help_text.removeprefix("Rainbow: ")
     if f.name == "bonus":  # the registry is the one list of bonuses, a plugin's among them
         from ..bonus.registry import available
 
         help_text += f": {', '.join(available())}, or one a --plugin registers"
     if f.default is dataclasses.MISSING:  # a list, empty by default: one flag per item
         return help_text + " (repeatable)"
-    if f.default is None and all(f.name in values for values in PRESETS.values()):
-        by_preset = ", ".join(f"{name} {values[f.name]:g}" for name, values in PRESETS.items())
-        return f"{help_text} (default: per --preset: {by_preset})"
+    if f.default is None:
+        by_family = _family_default(f.name)
+        if by_family is not None:
+            return f"{help_text} (default: {by_family})"
     return with_default(help_text, f.default)
 
 
 def add_config_flags(parser: argparse.ArgumentParser) -> None:
-    """One flag per TrainConfig field. Nothing is filled in for a flag not given (``SUPPRESS``), so the
-    handler can tell what the user set (:func:`given_fields`). ``--plugin`` is repeatable and fills the
-    list field ``plugins``."""
+    """One flag per TrainConfig field, in a ``--help`` section per agent family (:data:`FLAG_GROUPS`). Nothing
+    is filled in for a flag not given (``SUPPRESS``), so the handler can tell what the user set
+    (:func:`given_fields`). ``--plugin`` is repeatable and fills the list field ``plugins``."""
+    groups = {family: parser.add_argument_group(title, about) for family, (title, about) in FLAG_GROUPS.items()}
     for f in dataclasses.fields(TrainConfig):
+        group = groups[f.metadata.get("agent")]
         type_name = str(f.type).split(" |")[0]
         kw: dict[str, Any] = {"default": argparse.SUPPRESS, "dest": f.name, "help": _field_help(f)}
         if type_name == "bool":
             kw["action"] = argparse.BooleanOptionalAction
         elif type_name.startswith(("list", "tuple")):
-            parser.add_argument(flag(f.name.removesuffix("s")), action="append", metavar="SPEC", **kw)
+            group.add_argument(flag(f.name.removesuffix("s")), action="append", metavar="SPEC", **kw)
             continue
         else:
             kw["type"] = {"int": int, "float": float}.get(type_name, str)
@@ -172,7 +217,7 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
             if "choices" in f.metadata:
                 kw["choices"] = f.metadata["choices"]
                 kw["metavar"] = "{" + ",".join(f.metadata["choices"]) + "}"
-        parser.add_argument(flag(f.name), **kw)
+        group.add_argument(flag(f.name), **kw)
 
 
 def given_fields(args: argparse.Namespace) -> dict[str, Any]:

@@ -13,20 +13,31 @@ from ..config import TrainConfig
 PAPER_TOTAL_STEPS: int = next(f.default for f in dataclasses.fields(TrainConfig) if f.name == "total_steps")
 #: the README's quickstart, a run of minutes on a CPU
 SMALL_RUN = "--num-envs 8 --total-steps 50000"
+#: a Rainbow run of minutes on a CPU: a budget, a replay memory and a warm-up that fit it
+SMALL_RAINBOW_RUN = "--agent rainbow --total-steps 50000 --replay-capacity 50000 --learning-starts 5000"
 
 
 def plan_lines(cfg: TrainConfig, device: str, from_step: int = 0) -> list[str]:
-    """The line that says what will run (game, bonus, budget, envs, device, run directory) and, on a CPU with the
-    paper's budget or more, the line that says so and names a small run."""
+    """The line that says what will run (agent, bonus, game, protocol, budget, envs, device, run directory; for
+    Rainbow its replay memory and when learning starts) and, on a CPU with the paper's budget or more, the line
+    that says so and names a small run of the same agent."""
     start = f"continuing from step {from_step:,} to" if from_step else "for"
-    lines = [
-        f"partaware: training {cfg.bonus} on {cfg.game} {start} {cfg.total_steps:,} steps with {cfg.num_envs:,} "
-        f"envs on {device}, in {cfg.run_dir}"
-    ]
+    envs = f"{cfg.num_envs:,} env{'s' if cfg.num_envs != 1 else ''}"
+    what = (
+        f"partaware: training {cfg.agent} with bonus {cfg.bonus} on {cfg.game} (protocol {cfg.protocol}) {start} "
+        f"{cfg.total_steps:,} steps with {envs} on {device}, in {cfg.run_dir}"
+    )
+    if cfg.agent == "rainbow":
+        what += (
+            f"; replay memory of {cfg.replay_capacity:,} transitions, learning starts after "
+            f"{cfg.learning_starts:,} adds"
+        )
+    lines = [what]
     if device == "cpu" and cfg.total_steps >= PAPER_TOTAL_STEPS:
+        small = SMALL_RAINBOW_RUN if cfg.agent == "rainbow" else SMALL_RUN
         lines.append(
             f"partaware: {cfg.total_steps:,} steps is the paper's budget, days of training on a CPU; "
-            f"a small run to try it: partaware train {SMALL_RUN}"
+            f"a small run to try it: partaware train {small}"
         )
     return lines
 

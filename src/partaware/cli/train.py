@@ -27,7 +27,7 @@ _DESCRIPTION = (
 def add_parser(sub: Any) -> None:
     train = sub.add_parser(
         "train",
-        help="train PPO, PPO+RND or the paper's method",
+        help="train PPO, PPO+RND, the paper's method or Rainbow",
         description=_DESCRIPTION,
     )
     _add_arguments(train)
@@ -88,11 +88,11 @@ def run_train(args: argparse.Namespace) -> int:
             cfg = resume_config(Path(args.resume), given)
         else:
             cfg = _new_config(args.config, given)
-        from ..agents.ppo.trainer import Trainer
+        from ..agents import trainer_class
 
         run_dir = Path(cfg.run_dir)
         try:
-            trainer = Trainer(cfg, resume=args.resume is not None, overwrite=args.overwrite, stop=stop)
+            trainer = trainer_class(cfg.agent)(cfg, resume=args.resume is not None, overwrite=args.overwrite, stop=stop)
         except StoppedDuringSetup as exc:
             kept = (
                 f"the run is as it was; resume with: partaware train --resume {run_dir}"
@@ -129,10 +129,12 @@ def _train_and_report(trainer: Any, run_dir: Path) -> int:
         good = last_good(run_dir)
         last = f"last good checkpoint {good}" if good else "no checkpoint was written"
         return _fail(f"writing the run failed: {exc.strerror or exc}; {last}")
+    rainbow = trainer.cfg.agent == "rainbow"
     if trainer.stopped_by is not None:
+        # PPO's random-agent phase (observation-normaliser init) comes before its first update; Rainbow has none
         where = (
             f"at step {trainer.global_step:,}"
-            if trainer.iteration
+            if trainer.iteration or rainbow
             else "during the random-agent phase, before the first update (a resume starts it afresh)"
         )
         print(
@@ -142,8 +144,9 @@ def _train_and_report(trainer: Any, run_dir: Path) -> int:
         )
         return 128 + trainer.stopped_by
     ret = row.get("return_mean_100")
+    counts = f"{trainer.iteration} iterations, {trainer.updates} updates" if rainbow else f"{trainer.iteration} updates"
     print(
-        f"done: {trainer.global_step} steps, {trainer.iteration} updates, mean return of last 100 episodes "
+        f"done: {trainer.global_step} steps, {counts}, mean return of last 100 episodes "
         f"{'n/a' if ret is None else f'{ret:.1f}'}; run directory {run_dir}"
     )
     return 0

@@ -1,4 +1,12 @@
-"""ale-py's C++ ``AtariVectorEnv`` with the paper's protocol: the only module that builds ALE's vector env."""
+"""ale-py's C++ ``AtariVectorEnv`` with the paper's protocol: the only module that builds ALE's vector env.
+
+Both environment protocols (``TrainConfig.protocol``) run this same env: ``rnd`` (reference RND's) and ``dopamine``
+(Dopamine's ``atari_lib.py`` as Taiga et al. ran it) share sticky actions 0.25 per emulator frame, a 4-frame skip
+with the max of the last two frames, ALE's own grayscale with an area resize to 84x84 (``AtariPreprocessing``,
+atari_lib.py, D-HEAD :347 and :366-370), no no-op starts and no life-loss terminal. They differ in the episode cap
+(4,500 against 27,000 agent steps, run_experiment.py:192) and in what the learner makes of a capped episode
+(Rainbow stores it as a terminal), so the env records which protocol it runs in :meth:`AtariVecEnv.settings`.
+"""
 
 from __future__ import annotations
 
@@ -26,6 +34,7 @@ class AtariVecEnv:
         from ale_py.vector_env import AtariVectorEnv
 
         self.rom = resolve_game(cfg.game)
+        self.protocol = cfg.protocol
         self.num_envs = cfg.num_envs
         self.provides_rgb = with_rgb
         # Every default of AtariVectorEnv that differs from the protocol is set explicitly here.
@@ -41,7 +50,9 @@ class AtariVecEnv:
             episodic_life=False,  # game over ends the episode, a lost life does not
             life_loss_info=False,
             reward_clipping=False,  # raw scores come back; the learner clips
-            max_num_frames_per_episode=cfg.max_episode_steps * cfg.frame_skip,  # counted in frames
+            # ALE's own cap, counted in frames, is the episode cap: exactly --max-episode-steps agent steps. (Dopamine
+            # at HEAD leaves ALE's 100,000 frames, atari_lib.py:134, which would end a 27,000-step episode at 25,000.)
+            max_num_frames_per_episode=cfg.max_episode_steps * cfg.frame_skip,
             full_action_space=False,
             autoreset_mode="SameStep",
         )
@@ -62,6 +73,7 @@ class AtariVecEnv:
 
         out = dict(
             self._settings,
+            protocol=self.protocol,
             backend="ale_py.vector_env.AtariVectorEnv",
             ale_py_version=ale_py.__version__,
             observation="4x84x84 gray uint8",

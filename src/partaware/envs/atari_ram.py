@@ -115,6 +115,7 @@ class RamAtariVecEnv:
         sticky_action_prob: float = 0.25,
         frame_skip: int = 4,
         max_episode_steps: int = 4500,
+        protocol: str = "rnd",
     ) -> None:
         import ale_py
         from ale_py import roms
@@ -125,6 +126,7 @@ class RamAtariVecEnv:
         self.num_envs = _check_int("num_envs", num_envs, 1)
         self.frame_skip = _check_int("frame_skip", frame_skip, 1)
         self.max_episode_steps = _check_int("max_episode_steps", max_episode_steps, 1)
+        self.protocol = protocol  # the run's environment protocol (TrainConfig.protocol), recorded in settings()
         if not 0.0 <= float(sticky_action_prob) <= 1.0:
             raise ValueError(f"sticky_action_prob must be in [0, 1], got {sticky_action_prob!r}")
         self.sticky_action_prob = float(sticky_action_prob)
@@ -313,6 +315,7 @@ class RamAtariVecEnv:
         lay = self.layout
         return dict(
             backend="ram",
+            protocol=self.protocol,
             game=self.rom,
             num_envs=self.num_envs,
             with_rgb=self.provides_rgb,

@@ -138,8 +138,11 @@ def check_spec(spec: str) -> None:
 class GymVecEnv:
     """``N`` gymnasium envs (or one gymnasium vector env) behind the trainer's vector-env protocol."""
 
-    def __init__(self, spec: str, num_envs: int, with_rgb: bool = False, max_episode_steps: int = 4500) -> None:
+    def __init__(
+        self, spec: str, num_envs: int, with_rgb: bool = False, max_episode_steps: int = 4500, protocol: str = "rnd"
+    ) -> None:
         self.spec = spec
+        self.protocol = protocol  # the run's environment protocol (TrainConfig.protocol), recorded in settings()
         self.num_envs = int(num_envs)
         self.provides_rgb = bool(with_rgb)
         self.max_episode_steps = int(max_episode_steps)
@@ -278,6 +281,7 @@ class GymVecEnv:
         scale = {None: "uint8 as given", 255.0: "float [0, 1] x 255, rounded", 1.0: "float [0, 255], rounded"}
         return dict(
             backend="gymnasium",
+            protocol=self.protocol,
             game=self.spec,
             gymnasium_version=gymnasium.__version__,
             num_envs=self.num_envs,

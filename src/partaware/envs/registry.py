@@ -76,13 +76,16 @@ def _ale_ram(cfg: TrainConfig, with_rgb: bool) -> VecEnv:
         sticky_action_prob=cfg.sticky_action_prob,
         frame_skip=cfg.frame_skip,
         max_episode_steps=cfg.max_episode_steps,
+        protocol=cfg.protocol,
     )
 
 
 def _gymnasium(cfg: TrainConfig, with_rgb: bool) -> VecEnv:
     from .gym_adapter import GymVecEnv
 
-    return GymVecEnv(cfg.game, cfg.num_envs, with_rgb=with_rgb, max_episode_steps=cfg.max_episode_steps)
+    return GymVecEnv(
+        cfg.game, cfg.num_envs, with_rgb=with_rgb, max_episode_steps=cfg.max_episode_steps, protocol=cfg.protocol
+    )
 
 
 def _ram_has_rooms(cfg: TrainConfig) -> bool:

@@ -1,10 +1,19 @@
 """A trained agent as its checkpoint holds it, rebuilt to be played.
 
-Only the networks that are played are rebuilt, the policy and the IDM (``AttentionIDM(num_actions,
-cfg.idm_input)``, as every IDM bonus builds it), and they are built on torch's ``meta`` device and then
-take the checkpoint's tensors as they are (``load_state_dict(assign=True)``): the orthogonal
-initialisation that training starts from costs seconds of QR decompositions per network on a busy CPU,
+The agent knows its family, from the run's config (``config.agent``):
+
+- ``ppo``: the policy (``PolicyNet``) and, where asked, the bonus's IDM (``AttentionIDM(num_actions,
+  cfg.idm_input)``, as every IDM bonus builds it);
+- ``rainbow``: the online network (``RainbowNetwork(num_actions, cfg.num_atoms, cfg.v_max)``) from the
+  checkpoint's ``online`` weights. The target network, the optimiser and the replay memory (its state and its
+  frame chunks on disk) are not needed to play and are never read. A Rainbow run has no IDM.
+
+Only the networks that are played are rebuilt, and they are built on torch's ``meta`` device and then
+take the checkpoint's tensors as they are (``load_state_dict(assign=True)``): the orthogonal (PPO) or
+uniform (Rainbow) initialisation that training starts from costs seconds per network on a busy CPU,
 all of it thrown away by the load. The RND nets and optimisers of the bonus are not needed to play.
+
+:meth:`Agent.act` is the one action rule both families implement (:mod:`.acting`).
 """
 
 from __future__ import annotations
@@ -16,6 +25,7 @@ from typing import Any
 import torch
 
 from ..agents.ppo.policy import PolicyNet
+from ..agents.rainbow.network import RainbowNetwork
 from ..bonus.attention import AttentionIDM
 from ..bonus.registry import load_plugins
 from ..checkpoint import CKPT_DIR, first_line, load_any, load_file, load_weights
@@ -23,14 +33,16 @@ from ..config import TrainConfig
 from ..errors import CheckpointError, ConfigError
 from ..nets.layers import use_channels_last
 from ..nets.precision import resolve_precision, use_precision
+from .acting import choose_actions, epsilon_greedy
 
 
 @dataclass
 class Agent:
-    """A trained agent as its checkpoint holds it."""
+    """A trained agent as its checkpoint holds it: a PPO policy or a Rainbow online network."""
 
     cfg: TrainConfig
-    policy: PolicyNet
+    #: PPO's policy (None for a Rainbow agent)
+    policy: PolicyNet | None
     num_actions: int
     checkpoint: Path
     global_step: int
@@ -38,6 +50,31 @@ class Agent:
     device: torch.device
     #: the bonus's trained attention IDM (bonus/attention.py), when :func:`load_agent` was asked for it
     idm: AttentionIDM | None = None
+    #: Rainbow's online network (None for a PPO agent)
+    q_network: RainbowNetwork | None = None
+
+    @property
+    def family(self) -> str:
+        """``ppo`` or ``rainbow`` (``config.AGENTS``)."""
+        return self.cfg.agent
+
+    @property
+    def epsilon(self) -> float:
+        """The chance of a uniform random action when not greedy: Rainbow's ``epsilon_eval`` (PPO samples its
+        policy instead, and has none: 0)."""
+        return float(self.cfg.epsilon_eval) if self.family == "rainbow" else 0.0
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, greedy: bool, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Actions (B,) int64 for observations ``obs`` (B, 4, 84, 84) uint8 on :attr:`device`, drawn from
+        ``generator`` (torch's global one when None). PPO: a sample of the policy, or its argmax (``greedy``).
+        Rainbow: epsilon-greedy in the Q-values at ``epsilon_eval``, as Dopamine evaluates, or at epsilon 0
+        (``greedy``: always the argmax)."""
+        if self.q_network is not None:
+            q_values = self.q_network.q_values(self.q_network(obs))
+            return epsilon_greedy(q_values, 0.0 if greedy else self.epsilon, generator)
+        logits, _, _ = self.policy(obs)
+        return choose_actions(logits, greedy, generator)
 
     @property
     def run_dir(self) -> Path | None:
@@ -64,26 +101,70 @@ def _assigned(factory: Any, weights: Any, ckpt: Path, what: str) -> torch.nn.Mod
     return module.eval()
 
 
-def agent_from_state(state: dict[str, Any], ckpt: Path, device: str | torch.device = "cpu", idm: bool = False) -> Agent:
-    """An :class:`Agent` from a checkpoint dict loaded onto ``device``; ``idm`` also rebuilds the bonus's
-    attention IDM and requires that there is one (part-rnd, soft-rnd, feature-rnd, fixed-feature-rnd)."""
-    device = torch.device(device)
-    if not isinstance(state.get("policy"), dict) or not isinstance(state.get("config"), dict):
-        raise CheckpointError(f"{ckpt}: not a training checkpoint (it holds no policy; a pretrained IDM?)")
+def _config_of(state: dict[str, Any], ckpt: Path) -> TrainConfig:
+    if not isinstance(state.get("config"), dict):
+        raise CheckpointError(f"{ckpt}: not a training checkpoint (it holds no config; a pretrained IDM?)")
     try:
-        cfg = TrainConfig.from_dict(state["config"])
+        return TrainConfig.from_dict(state["config"])
     except ConfigError as exc:
         raise CheckpointError(f"{ckpt}: its config does not read: {exc}") from None
-    # The run's own bonus plugins, as a resume re-imports them: what the bonus reads (RGB frames or not)
-    # decides how the env makes the frames the policy sees.
-    load_plugins(cfg.plugins)
-    num_actions = state.get("identity", {}).get("num_actions")
-    if not isinstance(num_actions, int) or num_actions < 1:
+
+
+def _num_actions(state: dict[str, Any], ckpt: Path) -> int:
+    identity = state.get("identity")
+    num_actions = identity.get("num_actions") if isinstance(identity, dict) else None
+    if not isinstance(num_actions, int) or isinstance(num_actions, bool) or num_actions < 1:
         raise CheckpointError(f"{ckpt}: its identity names no action count")
+    return num_actions
+
+
+def _played_precision(cfg: TrainConfig, device: torch.device) -> str:
+    """A bf16 run plays in bf16 where this device has it natively, else in fp32 (emulated bf16 would be ~17x
+    slower on an AVX2 CPU, and the float32 weights are the same either way)."""
+    return "fp32" if cfg.precision == "fp32" else resolve_precision("auto", device)
+
+
+def _rainbow_agent(state: dict[str, Any], cfg: TrainConfig, ckpt: Path, device: torch.device, idm: bool) -> Agent:
+    """The online network of a Rainbow checkpoint (format 100); the target net and the replay are not read."""
+    if idm:
+        raise CheckpointError(
+            f"{ckpt}: a Rainbow run has no attention IDM (only PPO runs of part-rnd, soft-rnd and feature-rnd have one)"
+        )
+    if not isinstance(state.get("online"), dict):
+        raise CheckpointError(f"{ckpt}: not a Rainbow training checkpoint (it holds no online network)")
+    num_actions = _num_actions(state, ckpt)
+    net = _assigned(
+        lambda: RainbowNetwork(num_actions, cfg.num_atoms, cfg.v_max), state["online"], ckpt, "online network"
+    ).to(device)
+    net = use_precision(use_channels_last(net, cfg.channels_last), _played_precision(cfg, device))
+    return Agent(
+        cfg=cfg,
+        policy=None,
+        num_actions=num_actions,
+        checkpoint=Path(ckpt),
+        global_step=int(state.get("global_step", 0)),
+        iteration=int(state.get("iteration", 0)),
+        device=device,
+        q_network=net,
+    )
+
+
+def agent_from_state(state: dict[str, Any], ckpt: Path, device: str | torch.device = "cpu", idm: bool = False) -> Agent:
+    """An :class:`Agent` from a checkpoint dict loaded onto ``device``, of the family its config names;
+    ``idm`` also rebuilds the bonus's attention IDM and requires that there is one (PPO runs of part-rnd,
+    soft-rnd, feature-rnd, fixed-feature-rnd; a Rainbow run has none)."""
+    device = torch.device(device)
+    cfg = _config_of(state, ckpt)
+    # The run's own bonus plugins, as a resume re-imports them: what the bonus reads (RGB frames or not)
+    # decides how the env makes the frames the agent sees.
+    load_plugins(cfg.plugins)
+    if cfg.agent == "rainbow":
+        return _rainbow_agent(state, cfg, Path(ckpt), device, idm)
+    if not isinstance(state.get("policy"), dict):
+        raise CheckpointError(f"{ckpt}: not a training checkpoint (it holds no policy; a pretrained IDM?)")
+    num_actions = _num_actions(state, ckpt)
     policy = _assigned(lambda: PolicyNet(num_actions), state["policy"], ckpt, "policy").to(device)
-    # A bf16 run plays in bf16 where this device has it natively, else in fp32 (emulated bf16 would be ~17x
-    # slower on an AVX2 CPU, and the float32 weights are the same either way).
-    precision = "fp32" if cfg.precision == "fp32" else resolve_precision("auto", device)
+    precision = _played_precision(cfg, device)
     agent = Agent(
         cfg=cfg,
         policy=use_precision(use_channels_last(policy, cfg.channels_last), precision),

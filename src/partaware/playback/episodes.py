@@ -3,9 +3,11 @@
 The protocol is the training one (docs/protocol.md, Environment protocol): the env is built by
 ``envs.make_env`` from the run's config, so the sticky actions (``sticky_action_prob``, ALE's
 per-frame ``repeat_action_probability``), the frame skip and the episode cap (``max_episode_steps``
-agent steps) are those the agent was trained under, and rewards are the raw game scores (the learner
-clipped them; nothing here does). Actions are sampled from the policy, as in training, or taken by
-argmax (``greedy``).
+agent steps: the run's ``protocol``, ``rnd`` or ``dopamine``) are those the agent was trained under, and
+rewards are the raw game scores (the learner clipped them; nothing here does). The agent acts by its
+family's rule (:meth:`.agent.Agent.act`): PPO samples its policy, as in training, or takes the argmax
+(``greedy``); Rainbow is epsilon-greedy at ``epsilon_eval`` (0.001), as Dopamine evaluates, or at epsilon 0
+(``greedy``).
 
 Which episodes count. Several envs run side by side, and taking "the first N episodes to end" would
 favour short ones: while a long episode is still running on one env, the others finish several short
@@ -37,17 +39,6 @@ from .sample import Reservoir
 
 #: the IDM views a transition can be recorded in (bonus/idm_input.py ``IDMInputs``)
 VIEWS = ("gray84", "rgb160")
-
-
-# -- acting ---------------------------------------------------------------------------------------------
-def choose_actions(logits: torch.Tensor, greedy: bool, generator: torch.Generator | None = None) -> torch.Tensor:
-    """The action rule: argmax of the policy's logits (``greedy``), else a sample from softmax(logits), as
-    in training (``agent.ppo.act``), drawn from ``generator`` so a seed fixes it."""
-    if not torch.isfinite(logits).all():
-        raise CheckpointError("the policy's outputs are not finite (a damaged checkpoint?)")
-    if greedy:
-        return logits.argmax(dim=1)
-    return torch.multinomial(torch.softmax(logits.float(), dim=1), 1, generator=generator).squeeze(1)
 
 
 def episode_quota(episodes: int, num_envs: int) -> list[int]:
@@ -111,18 +102,32 @@ def _positions(env: VecEnv) -> tuple[np.ndarray | None, np.ndarray | None]:
     return np.asarray(pos, np.float64), (np.asarray(room, np.int64) if geometry_of(env).has_rooms else None)
 
 
+def action_rule(cfg: TrainConfig, greedy: bool) -> tuple[str, float | None]:
+    """How the agent of ``cfg`` acts, in words, and its epsilon (None for PPO, which samples its policy)."""
+    if cfg.agent == "rainbow":
+        epsilon = 0.0 if greedy else float(cfg.epsilon_eval)
+        if greedy:
+            return "greedy (argmax of the Q-values, epsilon 0)", epsilon
+        return f"epsilon-greedy in the Q-values, epsilon {epsilon:g} (epsilon_eval, as Dopamine evaluates)", epsilon
+    return ("greedy (argmax of the policy)" if greedy else "sampled from the policy (as in training)"), None
+
+
 def protocol_of(cfg: TrainConfig, env: VecEnv, greedy: bool, seed: int, quota: list[int]) -> dict[str, Any]:
     """The settings an evaluation ran under, for its report."""
     kind = env_kind(cfg)
     ale = kind.uses_ale_settings  # SpriteMaze's moves are deterministic: it has no sticky actions
+    actions, epsilon = action_rule(cfg, greedy)
     return {
         "game": cfg.game,
+        "agent": cfg.agent,
+        "protocol": cfg.protocol,
         "env_backend": cfg.env_backend if ale else kind.name,
         "sticky_action_prob": cfg.sticky_action_prob if ale else None,
         "frame_skip": cfg.frame_skip if ale else None,
         "max_episode_steps": cfg.max_episode_steps,
         "rewards": "raw game score (unclipped)",
-        "actions": "greedy (argmax of the policy)" if greedy else "sampled from the policy (as in training)",
+        "actions": actions,
+        "epsilon": epsilon,
         "greedy": greedy,
         "seed": seed,
         "num_envs": len(quota),
@@ -211,8 +216,7 @@ class _Player:
         counted = self.played < self.quota
         if opts.record_video and self.played[0] == 0:
             self._record_frame()
-        logits, _, _ = agent.policy(torch.from_numpy(self.obs).to(agent.device))
-        action = choose_actions(logits, opts.greedy, self.generator).cpu().numpy()
+        action = agent.act(torch.from_numpy(self.obs).to(agent.device), opts.greedy, self.generator).cpu().numpy()
         next_obs, reward, terminated, truncated, info = self.env.step(action)
         done = np.logical_or(terminated, truncated)
         next_rgb = self.env.rgb().copy() if self.rgb_each_step else None

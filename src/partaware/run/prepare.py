@@ -1,6 +1,6 @@
 """The one way a config becomes runnable, on every entry path (the CLI, the Python API, sweep and compare
-trials, the studies that train): the paper's presets filled in, every value checked, the bonus and the env
-checked, all before a run directory is touched."""
+trials, the studies that train): each agent family's defaults and the paper's presets filled in, every value
+checked, the bonus and the env checked, all before a run directory is touched."""
 
 from __future__ import annotations
 
@@ -13,8 +13,10 @@ from ..envs import check_env
 
 
 def prepare_config(cfg: TrainConfig, *, new_run: bool = True) -> TrainConfig:
-    """``cfg`` with the Section V-E preset's values filled in (gamma_E, gamma_I, entropy; the default run
-    directory) and plugin files named by absolute path (so a resume or ``eval`` from another folder finds them),
+    """``cfg`` with the values its agent family, its environment protocol and (PPO) its Section V-E preset give
+    the settings left None (:func:`partaware.config.resolve`: the bonus, the envs, Adam's rate and epsilon, the
+    episode cap, gamma_E, gamma_I, entropy; the default run directory) and plugin files named by absolute path
+    (so a resume or ``eval`` from another folder finds them),
     checked by :func:`partaware.config.validate`, by the bonus registry (the bonus exists, its plugins import,
     its own settings hold and, for a ``new_run``, the files it reads are what they claim) and by the env's kind
     (the game or the user's env spec can be made). Raises a one-line

@@ -54,7 +54,14 @@ def check_compatible(
     """Raise :class:`CheckpointError` unless the checkpoint ``state`` (read from ``path``) comes from this very
     run's settings: the agent family's checkpoint format, its identity (game, bonus, action count, ...),
     then every setting that shapes what is learned (a checkpoint of another --code-fusion would otherwise
-    fail deep in ``load_state_dict``)."""
+    fail deep in ``load_state_dict``). A checkpoint of another agent family is named as such: its format differs
+    too, but "a checkpoint of --agent rainbow" says what went wrong (a config.json edited to another agent)."""
+    saved_config = state.get("config") if isinstance(state, dict) else None
+    saved_agent = saved_config.get("agent", "ppo") if isinstance(saved_config, dict) else None
+    if saved_agent is not None and saved_agent != cfg.agent:
+        raise CheckpointError(
+            f"{path}: a checkpoint of --agent {saved_agent}; this run is --agent {cfg.agent} (a run keeps its agent)"
+        )
     why = mismatch(state, {"format": checkpoint_format, "identity": identity, "config": cfg.to_dict()})
     if why is not None:
         raise CheckpointError(f"{path}: {why}")

@@ -235,8 +235,11 @@ def claiming_run_dir(run_dir: Path, overwrite: bool, *, restart: bool = False) -
 
 def write_run_files(run_dir: Path, cfg: TrainConfig, env_settings: dict[str, Any], versions: dict[str, Any]) -> None:
     """The three files a new run writes first: ``config.json`` (the resolved config), ``env.json`` (the
-    environment's own settings) and ``versions.json`` (what made the run)."""
+    environment's own settings) and ``versions.json`` (what made the run). env.json always says the run's
+    environment ``protocol``: the ALE, RAM and gymnasium envs record it themselves; an env that has no notion of
+    one (SpriteMaze, a test's fake) gets the config's."""
     run_dir = Path(run_dir)
     save_json(cfg, run_dir / "config.json")
+    env_settings = {"protocol": cfg.protocol, **env_settings}
     write_text_atomic(run_dir / "env.json", json.dumps(env_settings, indent=2, default=str) + "\n")
     write_text_atomic(run_dir / "versions.json", json.dumps(versions, indent=2) + "\n")

@@ -19,9 +19,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import multiprocessing as mp
-import os
-import platform
-import resource
 import subprocess
 import sys
 import tempfile
@@ -36,26 +33,7 @@ import torch
 
 from ..config import TrainConfig, resolve
 from ..metrics import METRICS_FILE, read_jsonl
-
-
-def machine_info(device: torch.device) -> dict[str, Any]:
-    cpu = platform.processor() or "unknown"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    info = {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "device": str(device)}
-    if device.type == "cuda":
-        info["gpu"] = torch.cuda.get_device_name(device)
-    return info
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
+from .common.bench_parts import machine_info, peak_rss_mib, rate, reset_peak_rss, sync
 
 
 def _env_sps(trainer, steps: int) -> float:
@@ -69,37 +47,6 @@ def _env_sps(trainer, steps: int) -> float:
         if trainer.with_rgb:
             env.rgb()
     return steps * n / (time.perf_counter() - start)
-
-
-def _reset_peak_rss() -> bool:
-    """Restart the kernel's peak-RSS counter (VmHWM) of this process, so a phase's own peak can be read
-    (Linux >= 4.0); False where that is not possible."""
-    try:
-        Path("/proc/self/clear_refs").write_text("5")
-        return True
-    except OSError:
-        return False
-
-
-def _peak_rss_mib() -> float:
-    """Peak resident memory since the last reset (VmHWM), or since the start (ru_maxrss) off Linux."""
-    try:
-        for line in open("/proc/self/status"):
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-
-
-def _rate(fn, samples: int, repeats: int, device: torch.device) -> float:
-    fn()  # warm-up
-    _sync(device)
-    start = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    _sync(device)
-    return samples * repeats / (time.perf_counter() - start)
 
 
 def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str, Any]:
@@ -120,13 +67,13 @@ def bench_bonus(cfg: TrainConfig, iterations: int, init_iters: int) -> dict[str,
         out["env_sps"] = _env_sps(trainer, max(8, cfg.num_steps // 2))
 
         # Random-agent initialisation of the observation statistics, as the trainer runs it.
-        phase_peaks = _reset_peak_rss()
+        phase_peaks = reset_peak_rss()
         start = time.perf_counter()
         trainer.init_observation_stats()
-        _sync(trainer.device)
+        sync(trainer.device)
         ran_init = init_iters and trainer.bonus.needs_input_stats  # ICM and none skip the phase
         out["obs_init_sps"] = init_iters * cfg.batch_size / (time.perf_counter() - start) if ran_init else None
-        init_peak = _peak_rss_mib()
+        init_peak = peak_rss_mib()
 
         out.update(_parts(trainer))
         out.update(_full_loop(trainer, out["parts_limit_sps"], init_peak, phase_peaks))
@@ -145,12 +92,12 @@ def _parts(trainer) -> dict[str, Any]:
     start = time.perf_counter()
     trainer.collect_rollout()
     trainer.score_bonus()
-    _sync(dev)
+    sync(dev)
     out["rollout_sps"] = cfg.batch_size / (time.perf_counter() - start)
     # The third phase, advantages, is work the loop cannot skip: it counts in the limit too.
     start = time.perf_counter()
     batch = trainer.compute_batch()
-    _sync(dev)
+    sync(dev)
     t_advantages = time.perf_counter() - start
 
     # Updates in samples per second: PPO over one whole epoch of distinct minibatches (a single
@@ -162,22 +109,22 @@ def _parts(trainer) -> dict[str, Any]:
         for i in cut:
             ppo_step(trainer.policy, trainer.optimizer, batch[i], cfg)
 
-    out["ppo_samples_per_s"] = _rate(ppo_epoch, cfg.batch_size, 1, dev)
+    out["ppo_samples_per_s"] = rate(ppo_epoch, cfg.batch_size, 1, dev)
     # The bonus's own optimisation steps (the RND predictor, the IDM), each on its share of one minibatch.
     mb_index = cut[0]  # flat sample indices, as Batch.index holds them
     part_rates: dict[str, tuple[float, float]] = {}
     for name, (step, share) in trainer.bonus.update_parts().items():
         keep = mb_index[: max(1, int(len(mb_index) * share))]
         part_rates[name] = (
-            _rate(lambda step=step, keep=keep: step(trainer.rollout, keep), len(keep), 2, dev),
+            rate(lambda step=step, keep=keep: step(trainer.rollout, keep), len(keep), 2, dev),
             share,
         )
         out[f"{name}_samples_per_s"] = part_rates[name][0]
 
     # The limit implied by the parts, per agent step.
     t_step = 1.0 / out["rollout_sps"] + t_advantages / cfg.batch_size + cfg.update_epochs / out["ppo_samples_per_s"]
-    for rate, share in part_rates.values():
-        t_step += cfg.update_epochs * share / rate
+    for part_rate, share in part_rates.values():
+        t_step += cfg.update_epochs * share / part_rate
     out["parts_limit_sps"] = 1.0 / t_step
     return out
 
@@ -190,10 +137,10 @@ def _full_loop(trainer, parts_limit_sps: float, init_peak: float, phase_peaks: b
     trainer.iteration, trainer.global_step = 0, 0  # the parts' rollout does not count against the loop
     if dev.type == "cuda":
         torch.cuda.reset_peak_memory_stats(dev)
-    phase_peaks = _reset_peak_rss() and phase_peaks
+    phase_peaks = reset_peak_rss() and phase_peaks
     cpu_start, wall_start = time.process_time(), time.perf_counter()  # process time: every thread's
     trainer.train()
-    _sync(dev)
+    sync(dev)
     cpu, wall = time.process_time() - cpu_start, time.perf_counter() - wall_start
     out["loop_cpu_s_per_1k_steps"] = 1000 * cpu / max(1, trainer.global_step)
     out["loop_wall_sps"] = trainer.global_step / wall
@@ -203,7 +150,7 @@ def _full_loop(trainer, parts_limit_sps: float, init_peak: float, phase_peaks: b
     # Peak host memory of a training run: the larger of its two phases (random-agent
     # initialisation, then the loop), each measured from a reset of the kernel's counter. Without
     # that counter, the whole benchmark's peak (an upper bound).
-    out["peak_host_mib"] = max(init_peak, _peak_rss_mib()) if phase_peaks else _peak_rss_mib()
+    out["peak_host_mib"] = max(init_peak, peak_rss_mib()) if phase_peaks else peak_rss_mib()
     out["peak_host_scope"] = "training phases" if phase_peaks else "whole benchmark process"
     if dev.type == "cuda":
         out["peak_gpu_mib"] = torch.cuda.max_memory_allocated(dev) / 2**20

@@ -2,12 +2,14 @@
 
 The episodes are played by :func:`partaware.playback.play` under the run's own protocol (sticky actions
 and the episode cap as trained, raw scores; see that module for the rule that decides which episodes
-count). The report gives the mean, median, min and max of the episode returns, a bootstrap 95%
+count), by the agent's own family: a PPO run samples its policy (``--greedy``: its argmax), a Rainbow run
+acts epsilon-greedily at its ``epsilon_eval`` (0.001), as Dopamine's evaluation phase does (``--greedy``:
+epsilon 0). The report gives the mean, median, min and max of the episode returns, a bootstrap 95%
 confidence interval of the mean, the lengths, and the visit counts where the env reports positions.
 
 ``--video`` writes one episode (env 0's first) as an mp4 through imageio's ffmpeg plugin; ``--overlay``
-draws over each frame, for runs whose bonus has an attention IDM, the softmax attention alpha of
-Eq. 10-11 as a translucent heat map and the cells of the code z of Eq. 13 as outlined boxes.
+draws over each frame, for PPO runs whose bonus has an attention IDM (a Rainbow run has none), the softmax
+attention alpha of Eq. 10-11 as a translucent heat map and the cells of the code z of Eq. 13 as outlined boxes.
 """
 
 from __future__ import annotations
@@ -207,6 +209,7 @@ def evaluate(
         "checkpoint": str(agent.checkpoint),
         "run_dir": None if agent.run_dir is None else str(agent.run_dir),
         "game": cfg.game,
+        "agent": cfg.agent,
         "bonus": cfg.bonus,
         "global_step": agent.global_step,
         "iteration": agent.iteration,
@@ -224,7 +227,8 @@ def evaluate(
     }
     if watch:
         drawn = VideoFrames(pb, overlay, cfg.code_n, video_size(cfg.game))
-        title = f"{cfg.game} {cfg.bonus}, step {agent.global_step:,}" + (", attention + code z" if overlay else "")
+        title = f"{cfg.game} {who(cfg.agent, cfg.bonus)}, step {agent.global_step:,}"
+        title += ", attention + code z" if overlay else ""
         if video is not None:
             result["video"] = str(write_video(drawn, video, fps))
             result["video_frames"] = int(len(drawn))
@@ -235,14 +239,22 @@ def evaluate(
     return result
 
 
+def who(agent: str, bonus: str) -> str:
+    """The run's method in a title: its bonus for PPO (the paper's runs, as they have always been named), the
+    family and its bonus for another family."""
+    return bonus if agent == "ppo" else f"{agent} (bonus {bonus})"
+
+
 def format_report(result: dict[str, Any]) -> str:
     """The printed summary."""
     p = result["protocol"]
     lo, hi = result["ci95"]
     sticky = f"none ({p['env_backend']})" if p["sticky_action_prob"] is None else f"{p['sticky_action_prob']}"
+    method = who(result.get("agent", "ppo"), result["bonus"])
     lines = [
-        f"{result['game']} {result['bonus']} at step {result['global_step']:,} ({result['checkpoint']})",
-        f"protocol: {p['actions']}; sticky actions {sticky}; cap {p['max_episode_steps']:,} steps; "
+        f"{result['game']} {method} at step {result['global_step']:,} ({result['checkpoint']})",
+        f"protocol{' ' + p['protocol'] if p.get('protocol') else ''}: {p['actions']}; sticky actions {sticky}; "
+        f"cap {p['max_episode_steps']:,} steps; "
         f"raw scores; {p['num_envs']} envs, seed {p['seed']}",
         f"episodes {result['episodes']}: mean {result['mean']:.2f} (95% CI {lo:.2f} .. {hi:.2f}), "
         f"median {result['median']:.2f}, min {result['min']:.2f}, max {result['max']:.2f}",

@@ -35,7 +35,8 @@ def attention_figure(
 ) -> dict[str, Any]:
     """Play the checkpoint's agent, pick ``num_frames`` frames, and draw for each: the frame, the
     attention map alpha over it, and the code z (top-n cells). Returns what was drawn."""
-    agent = load_agent(path, torch.device(device), idm=True)  # refuses a run whose bonus has no IDM
+    # refuses, in one line, a run whose bonus has no IDM and any Rainbow run (its checkpoint holds none)
+    agent = load_agent(path, torch.device(device), idm=True)
     cfg, ckpt, idm = agent.cfg, agent.checkpoint, agent.idm
     n = code_n or cfg.code_n
     torch.manual_seed(seed)  # the agent's sampled actions

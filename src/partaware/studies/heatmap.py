@@ -4,8 +4,9 @@
   counts (``metrics.VisitCounts``: how often the agent was in each 2x2-pixel bin of the 84x84 observation,
   per room; one bin per cell for SpriteMaze) drawn as a translucent, log-scaled heat map over a frame of
   the game, runs side by side. ``--source train`` reads the counts the trainer kept over the whole run
-  (``visits.json``); ``--source eval`` plays episodes of the trained agent (``partaware.playback``) and
-  counts those, or reads the visits of a JSON file written by ``partaware eval --json``.
+  (``visits.json``, which the PPO and the Rainbow trainer both write); ``--source eval`` plays episodes of
+  the trained agent (``partaware.playback``: a PPO policy, or a Rainbow network epsilon-greedy at its
+  ``epsilon_eval``) and counts those, or reads the visits of a JSON file written by ``partaware eval --json``.
 - Fig. 13a (Montezuma's Revenge: the paths of the two agents in the first room): ``--trajectories K``
   plays K episodes of each run and draws the agent's path in one room as lines over that room's frame,
   in a second row.
@@ -122,7 +123,9 @@ def _read_visits(run: Path) -> VisitsFile:
 
 
 def _label(cfg: TrainConfig) -> str:
-    return f"{short_name(cfg.game)} {cfg.bonus} s{cfg.seed}"
+    """The panel's name: game, method and seed; the method is the bonus for PPO, the family and bonus for another."""
+    method = cfg.bonus if cfg.agent == "ppo" else f"{cfg.agent} {cfg.bonus}"
+    return f"{short_name(cfg.game)} {method} s{cfg.seed}"
 
 
 def check_inputs(runs: list[Path], source: str, trajectories: int, room: int | None = None) -> None:
@@ -320,7 +323,14 @@ def _draw_visits(
     step = "" if panel.global_step is None else f", step {panel.global_step:,}"
     where = f", room {shown}" if with_rooms else ""
     ax.set_title(f"{panel.label}\n{total:,} visits{where}{step}{note}", fontsize=9)
-    return {"label": panel.label, "game": panel.cfg.game, "bonus": panel.cfg.bonus, "room": shown, "visits": total}
+    return {
+        "label": panel.label,
+        "game": panel.cfg.game,
+        "agent": panel.cfg.agent,
+        "bonus": panel.cfg.bonus,
+        "room": shown,
+        "visits": total,
+    }
 
 
 def _draw_trajectories(ax: Any, panel: Panel, frame: np.ndarray, shown: int, geo: Geometry, with_rooms: bool) -> int:

@@ -125,15 +125,23 @@ def _table2(report: dict[str, Any]) -> str:
     games = t["games"]
     head = "<tr><th>method</th><th>source</th>" + "".join(f"<th>{_e(g)}</th>" for g in games) + "</tr>"
     body = []
-    for method, row in t["paper"].items():
-        cells = "".join(f"<td>{row[g]:,}</td>" if g in row else "<td>-</td>" for g in games)
-        body.append(
-            f'<tr class="paper" data-method="{_e(method)}"><td>{_e(method)}</td>'
-            f'<td class="text">paper, Table II ({format_steps(t["paper_budget_steps"])} steps, '
-            f"{t['paper_seeds']} seeds)</td>"
-            f"{cells}</tr>"
-        )
-    for method in t["our_methods"]:
+    paper_protocols = t.get("paper_protocol_of_row") or {}
+    rows = t.get("rows") or [{"kind": "paper", "method": m} for m in t["paper"]] + [
+        {"kind": "ours", "method": m} for m in t["our_methods"]
+    ]
+    for entry in rows:  # the paper's rows as printed, our rainbow under Rainbow+ε-greedy, our PPO rows after
+        method = entry["method"]
+        if entry["kind"] == "paper":
+            row = t["paper"][method]
+            cells = "".join(f"<td>{row[g]:,}</td>" if g in row else "<td>-</td>" for g in games)
+            protocol = paper_protocols.get(method)
+            body.append(
+                f'<tr class="paper" data-method="{_e(method)}"><td>{_e(method)}</td>'
+                f'<td class="text">paper, Table II ({format_steps(t["paper_budget_steps"])} steps, '
+                f"{t['paper_seeds']} seeds{'; ' + _e(protocol) + ' protocol' if protocol else ''})</td>"
+                f"{cells}</tr>"
+            )
+            continue
         cells = []
         for g in games:
             s = t["ours"][method].get(g)

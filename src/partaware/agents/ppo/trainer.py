@@ -18,13 +18,8 @@ numbers for less time; ``Bonus.score`` does that, and stores z_{t+1} as the bonu
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import json
-import signal
-import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -32,22 +27,20 @@ import numpy as np
 import torch
 
 from ...bonus.registry import make_bonus, needs_rgb
-from ...checkpoint import CKPT_DIR, checkpoint_paths, last_good, pack_numpy, save_checkpoint, unpack_numpy
-from ...config import TrainConfig, save_json
+from ...checkpoint import CKPT_DIR, pack_numpy, save_checkpoint, unpack_numpy
+from ...config import TrainConfig
 from ...envs import HasGeometry, ReportsPositions, SavesState, VecEnv, geometry_of, make_env
-from ...errors import CheckpointError, ConfigError, NonFiniteError, WriteError
-from ...fileio import write_text_atomic, writing
-from ...metrics import VISITS_FILE, Coverage, EpisodeTracker, RunLogger, VisitCounts
+from ...errors import ConfigError, NonFiniteError
+from ...fileio import writing
+from ...metrics import Coverage, EpisodeTracker, VisitCounts
 from ...nets.layers import use_channels_last
 from ...nets.normalize import IntrinsicRewardScaler
 from ...nets.precision import resolve_precision, use_precision
 from ...run import prepare_config
 from ...run.device import resolve_device
-from ...run.provenance import library_versions
-from ...run.resume import load_resumable
+from ...run.lifecycle import RunLifecycle
 from ...run.rng import rng_state, seed_everything, set_rng_state
-from ...run.rundir import check_new_run_dir, claiming_run_dir, recover_interrupted_overwrite, write_run_files
-from ...run.signals import StoppedDuringSetup, StopRequest
+from ...run.signals import StopRequest
 from ...run.threads import configure_threads
 from .advantages import gae
 from .learner import act, ppo_step
@@ -58,7 +51,7 @@ from .storage import Batch, Rollout, minibatches
 CHECKPOINT_FORMAT = 2
 
 
-class Trainer:
+class Trainer(RunLifecycle):
     """PPO (+ bonus) on a vector env. All learner state is an attribute, and :meth:`state_dict`
     gathers every piece of it for checkpoints.
 
@@ -83,20 +76,13 @@ class Trainer:
         overwrite: bool = False,
         stop: StopRequest | None = None,
     ):
-        if resume and overwrite:
-            raise ConfigError("resume continues the run in its directory, overwrite replaces it: pass one")
         cfg = prepare_config(cfg, new_run=not resume)
         self.device = resolve_device(cfg.device)
         # auto becomes what it picked here, so config.json (and a resumed run) say which precision ran
         cfg = dataclasses.replace(cfg, precision=resolve_precision(cfg.precision, self.device))
         self.cfg = cfg
         self.run_dir = Path(cfg.run_dir)
-        #: the stop request of a caller that installed its handlers before this setup (the CLI), else None:
-        #: then setup and :meth:`train` each install their own
-        self._stop = stop
-        recover_interrupted_overwrite(self.run_dir)
-        if not resume:  # refused before anything is built
-            check_new_run_dir(self.run_dir, overwrite)
+        self._check_run_dir(resume, overwrite)  # refused before anything is built
         #: the torch and env thread counts that run (config.json keeps 0 for "the default")
         self.threads = configure_threads(cfg.torch_threads, cfg.env_threads)
         seed_everything(cfg.seed)
@@ -106,57 +92,7 @@ class Trainer:
         self.obs: torch.Tensor | None = None
         #: the signal that stopped :meth:`train` early (the run is resumable), or None
         self.stopped_by: int | None = None
-        try:
-            with self._stop_request() as stop_request:
-                self._build(env)
-                resume_state, path = self._latest_checkpoint() if resume else (None, None)
-                stop_request.check_setup()  # a signal so far: nothing was touched
-                if resume_state is None:
-                    self._start_run(overwrite, resume, stop_request)
-                else:
-                    self._continue_run(resume_state, path)
-        except StoppedDuringSetup as stopped:
-            if stop is None:  # setup is undone; now the handlers the caller had decide, as if it never ran
-                signal.raise_signal(stopped.signal)
-            raise
-
-    def _stop_request(self) -> contextlib.AbstractContextManager[StopRequest]:
-        return contextlib.nullcontext(self._stop) if self._stop is not None else StopRequest()
-
-    def _start_run(self, overwrite: bool, restart: bool, stop: StopRequest) -> None:
-        """Claim the run directory and write a new run's first files and logs. The claim holds only once all
-        of it is done: any failure, or a signal, before that removes what was written, and with ``overwrite``
-        puts the old run back (:func:`partaware.run.rundir.claiming_run_dir`)."""
-        try:
-            with claiming_run_dir(self.run_dir, overwrite, restart=restart):
-                write_run_files(self.run_dir, self.cfg, self.env.settings(), library_versions())
-                self.logger = RunLogger(self.run_dir)
-                try:
-                    self.obs = self._to_device(self.env.reset(seed=self.cfg.seed))
-                    stop.check_setup()
-                except BaseException:
-                    with contextlib.suppress(OSError):
-                        self.logger.close()
-                    raise
-        except WriteError as exc:
-            kept = "it is as it was; it has no checkpoint yet" if restart else "it is as it was before this command"
-            raise exc.extended(f"nothing of the new run was kept in {self.run_dir} ({kept})") from exc
-
-    def _continue_run(self, resume_state: dict[str, Any], path: Path | None) -> None:
-        """Reopen the run's logs at its checkpoint (refused, untouched, when they lost rows it recorded),
-        record what the run now runs with (a larger budget, another device or precision), and load the
-        checkpoint."""
-        try:
-            self.logger = RunLogger(
-                self.run_dir, resume={"rows": resume_state["logger"], "global_step": resume_state["global_step"]}
-            )
-            save_json(self.cfg, self.run_dir / "config.json")
-        except WriteError as exc:
-            raise exc.extended(f"last good checkpoint {path}") from exc
-        try:
-            self.load_state_dict(resume_state)
-        except (RuntimeError, KeyError, ValueError, TypeError) as exc:
-            raise CheckpointError(f"{path} does not fit this run: {str(exc).strip().splitlines()[0]}") from None
+        self._set_up(env, resume, overwrite, stop)
 
     def _build(self, env: VecEnv | None) -> None:
         """The environment, the policy and its optimiser, the bonus, and the buffers and trackers of the loop,
@@ -190,25 +126,17 @@ class Trainer:
             cfg.num_steps, cfg.num_envs, self.with_rgb, self.device, with_positions=self.bonus.uses_positions
         )
 
-    def _latest_checkpoint(self) -> tuple[dict[str, Any] | None, Path | None]:
-        """The newest good checkpoint of the run and its path, checked against this run; (None, None) when the
-        run was stopped before its first one (then it starts again: there is nothing to keep)."""
-        if not checkpoint_paths(self.run_dir):
-            print(
-                f"partaware: warning: no checkpoint in {self.run_dir} yet; starting the run from the beginning",
-                file=sys.stderr,
-            )
-            return None, None
-        return load_resumable(
-            self.run_dir, self.device, checkpoint_format=CHECKPOINT_FORMAT, identity=self.identity(), cfg=self.cfg
-        )
-
     # ------------------------------------------------------------------------------------------
+    def _first_observation(self, obs: np.ndarray) -> None:
+        self.obs = self._to_device(obs)
+
     def _to_device(self, array: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(array)).to(self.device, non_blocking=True)
 
     def _rgb(self) -> torch.Tensor:
         return self._to_device(self.env.rgb())
+
+    checkpoint_format = CHECKPOINT_FORMAT
 
     def identity(self) -> dict[str, Any]:
         """What a checkpoint must agree with to be resumed here."""
@@ -414,7 +342,8 @@ class Trainer:
                 if stop.signal is not None:  # nothing learned yet: a resume starts the run afresh
                     self.stopped_by = stop.signal
                     return row
-            with self._progress_bar() as bar:
+            total, desc = cfg.num_iterations * cfg.batch_size, f"{cfg.game} {cfg.bonus}"
+            with self._progress_bar(total, desc) as bar:
                 while self.iteration < cfg.num_iterations:
                     row = self.iterate()
                     if bar is not None:
@@ -427,53 +356,6 @@ class Trainer:
                         self.stopped_by = stop.signal
                         break
         return row
-
-    @contextlib.contextmanager
-    def _closing_run(self) -> Iterator[None]:
-        """Close the logger when the loop ends. On a non-finite value, the state at the failure goes to its
-        own debug-*.pt file first (the failing step was not applied, nets.optim.guarded_step), so the last
-        good checkpoint stays the one a resume picks. A failure to write says which checkpoint that is."""
-        finished_cleanly = False
-        try:
-            try:
-                yield
-                finished_cleanly = True
-            except NonFiniteError:
-                try:
-                    self.save(debug=True)
-                except OSError as exc:
-                    print(f"partaware: warning: the debug checkpoint could not be written: {exc}", file=sys.stderr)
-                raise
-            finally:
-                try:
-                    self.logger.close()
-                except OSError:
-                    if finished_cleanly:  # else the error already on its way out says what went wrong
-                        raise
-        except WriteError as exc:
-            raise exc.extended(self._last_good_checkpoint()) from exc
-
-    def _last_good_checkpoint(self) -> str:
-        try:
-            good = last_good(self.run_dir)
-        except OSError:
-            good = None
-        if good is not None:
-            return f"last good checkpoint {good}"
-        return "no checkpoint was written yet (a resume starts the run afresh)"
-
-    @contextlib.contextmanager
-    def _progress_bar(self) -> Iterator[Any]:
-        """A bar over the run's whole budget (None without ``progress``), closed when the loop ends."""
-        cfg = self.cfg
-        if not cfg.progress:
-            yield None
-            return
-        from tqdm import tqdm
-
-        total, desc = cfg.num_iterations * cfg.batch_size, f"{cfg.game} {cfg.bonus}"
-        with tqdm(total=total, initial=self.global_step, unit="step", dynamic_ncols=True, desc=desc) as bar:
-            yield bar
 
     def _record(
         self,
@@ -555,8 +437,6 @@ class Trainer:
         state = self.state_dict()
         with writing(self.run_dir / CKPT_DIR):  # a failure that save_checkpoint does not name a file for
             path = save_checkpoint(self.run_dir, self.iteration, state, self.cfg.keep_checkpoints, debug=debug)
-        if not debug and self.visits.counts:
-            # Beside the checkpoint, readable without torch (partaware heatmap); the same counts as in it.
-            visits = {"global_step": self.global_step, "game": self.cfg.game, **self.visits.state_dict()}
-            write_text_atomic(self.run_dir / VISITS_FILE, json.dumps(visits) + "\n")
+        if not debug:
+            self._write_visits()
         return path

@@ -12,8 +12,9 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-#: The shipped bonuses (bonus registry names) -> colour (matplotlib's tab10, so they read on white and print
-#: apart in gray scale well enough); the paper's two methods get the two most distinct.
+#: The shipped bonuses (bonus registry names) and ``rainbow`` (Rainbow without a bonus) -> colour
+#: (matplotlib's tab10 and one of tab20b, so they read on white and print apart in gray scale well enough);
+#: the paper's two methods get the two most distinct.
 METHOD_COLORS: dict[str, str] = {
     "rnd": "#1f77b4",  # blue: PPO+RND, the paper's baseline
     "part-rnd": "#d62728",  # red: the paper's method
@@ -23,6 +24,7 @@ METHOD_COLORS: dict[str, str] = {
     "icm": "#8c564b",
     "oracle-rnd": "#e377c2",
     "none": "#7f7f7f",
+    "rainbow": "#e7ba52",  # gold: Rainbow without a bonus (the paper's Rainbow+epsilon-greedy row)
 }
 #: Colours for names without one of their own, handed out in order; none repeats a fixed colour.
 SPARE_COLORS: tuple[str, ...] = (

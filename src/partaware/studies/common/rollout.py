@@ -2,8 +2,9 @@
 
 The agent is the one :func:`partaware.playback.load_agent` rebuilds (the one agent loader: the policy in
 the precision the run trained in where this device has it). Unlike :func:`partaware.playback.play`,
-which plays counted episodes under a quota, this is a plain stream of steps of every env, actions sampled
-as in training (``agents.ppo.learner.act``, from torch's global generator, which the caller seeds).
+which plays counted episodes under a quota, this is a plain stream of steps of every env, actions chosen
+by :meth:`partaware.playback.Agent.act` for either family (PPO: sampled from the policy, as in training;
+Rainbow: epsilon-greedy at its epsilon_eval), from torch's global generator, which the caller seeds.
 """
 
 from __future__ import annotations
@@ -14,22 +15,21 @@ from collections.abc import Iterator
 import numpy as np
 import torch
 
-from ...agents.ppo.learner import act
 from ...envs import make_env
 from ...playback import Agent
 
 
 @torch.no_grad()
 def agent_frames(agent: Agent, steps: int, num_envs: int, with_rgb: bool, seed: int) -> Iterator[dict[str, np.ndarray]]:
-    """Roll out ``agent``'s policy (sampling its actions) on its run's env; yields per step, for all envs:
-    obs (N,4,84,84), rgb (N,3,160,160) or None, action (N,), done (N,) of that step, and next obs/rgb."""
+    """Roll out ``agent`` (its actions as :meth:`~partaware.playback.Agent.act` chooses them) on its run's env;
+    yields per step, for all envs: obs (N,4,84,84), rgb (N,3,160,160) or None, action (N,), done (N,) of that
+    step, and next obs/rgb."""
     env = make_env(dataclasses.replace(agent.cfg, num_envs=num_envs), with_rgb=with_rgb)
     obs = env.reset(seed=seed)
     rgb = env.rgb().copy() if with_rgb else None
     try:
         for _ in range(steps):
-            action, *_ = act(agent.policy, torch.from_numpy(obs).to(agent.device))
-            action = action.cpu().numpy()
+            action = agent.act(torch.from_numpy(obs).to(agent.device), greedy=False).cpu().numpy()
             next_obs, _, terminated, truncated, _ = env.step(action)
             next_rgb = env.rgb().copy() if with_rgb else None
             yield {

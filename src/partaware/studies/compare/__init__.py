@@ -14,8 +14,14 @@ The analysis (:func:`~.summary.summarise`) reads nothing but the run directories
   (``None`` when no episode scored within the budget),
 * the final ``return_mean_100``,
 
-aggregated per bonus over seeds (mean and a Student-t 95% confidence interval) into ``OUT/summary.json``,
+aggregated per method over seeds (mean and a Student-t 95% confidence interval) into ``OUT/summary.json``,
 ``OUT/summary.md`` and the figure ``OUT/compare.png``.
+
+The systems compared are agent families x bonuses (``--agents rainbow ppo``, as ``partaware sweep``'s): a PPO
+run is named by its bonus (``OUT/rnd-s1``, the summary's ``rnd``), a Rainbow run by the family too
+(``OUT/rainbow-none-s1``, the summary's ``rainbow``). A bonus an agent does not support is left out for it with a
+note; a --train-arg of one family (``--num-steps`` is PPO's) reaches that family's runs only. Rainbow's replay and
+schedules are scaled to compare's budget (:data:`RAINBOW_SETTINGS`; a --train-arg overrides them).
 
 The rooms: this module is the command (its parameters, the plan of runs, the sweep engine's execution);
 :mod:`.summary` the analysis, :mod:`.figure` the figure.
@@ -29,12 +35,15 @@ from pathlib import Path
 from typing import Any
 
 from ...checks import flag
-from ...config import TrainConfig, resolve
+from ...config import AGENTS, TrainConfig, resolve
 from ...errors import ConfigError
 from ...fileio import write_text_atomic
 from ...games import check_game, short_name
 from ...run import prepare_config
 from .. import sweep
+from ..common.methods import method_label
+from ..sweep.spec import family_settings
+from ..sweep.trials import bonus_runs_with
 from .figure import plot
 from .summary import (
     COMPARE_FILE,
@@ -59,12 +68,24 @@ DEFAULT_NUM_ENVS = 16
 #: with other work), plus ~2 min per part-rnd run for the random-agent observation statistics (its IDM codes
 #: 50 x 128 x 16 = 102,400 RGB frames) and a few seconds start-up per run: ~22 min idle, ~29 min busy.
 DEFAULT_TOTAL_STEPS = 20_480
+DEFAULT_AGENTS = ("ppo",)
+#: Rainbow's settings in a comparison, scaled to its budget (Dopamine's 1M replay, 20,000 steps before learning,
+#: a 250,000-step epsilon decay and an 8,000-step target sync would leave a 20,480-step run a random agent):
+#: learning from 1,000 adds, epsilon down by half the default budget, a sync every 1,000 steps, a row per 1,024
+RAINBOW_SETTINGS = {
+    "replay_capacity": 50_000,
+    "learning_starts": 1_000,
+    "epsilon_decay_steps": 10_000,
+    "target_update_period": 1_000,
+    "iteration_steps": 1_024,
+}
 LOG_DIR = sweep.LOG_DIR
 #: The TrainConfig fields the comparison sets itself for each run, with the compare flag that sets them: a
 #: --train-arg may not set them. This is not config.EXECUTION_FIELDS: these are the axes and the budget of
 #: the comparison (and its folder), learning settings among them, that every run must share or vary as told.
 _OWN_FLAGS = {
     "game": "--game",
+    "agent": "--agents",
     "bonus": "--bonus",
     "seed": "--seeds",
     "num_envs": "--num-envs",
@@ -82,6 +103,7 @@ class CompareParams:
 
     game: str | None = None  # default SpriteMaze
     bonuses: tuple[str, ...] | None = None  # default DEFAULT_BONUSES
+    agents: tuple[str, ...] | None = None  # default DEFAULT_AGENTS
     seeds: tuple[int, ...] | None = None  # default DEFAULT_SEEDS
     total_steps: int | None = None  # default DEFAULT_TOTAL_STEPS
     num_envs: int = DEFAULT_NUM_ENVS
@@ -113,9 +135,8 @@ def run(params: CompareParams) -> int:
     address = sweep.check_address(params.address)
     out: Path = plan["out"]
     out.mkdir(parents=True, exist_ok=True)
-    write_json(
-        out / COMPARE_FILE, {k: plan[k] for k in ("game", "bonuses", "seeds", "total_steps", "num_envs", "train_args")}
-    )
+    keys = ("game", "bonuses", "agents", "seeds", "total_steps", "num_envs", "train_args")
+    write_json(out / COMPARE_FILE, {k: plan[k] for k in keys})
     failed = sweep.execute(
         plan["trials"],
         out,
@@ -143,9 +164,15 @@ def _plot_only(params: CompareParams) -> int:
     if not out.is_dir():
         raise ConfigError(f"--plot-only: {out} is not a directory; pass the comparison's --out")
     saved = read_json(out / COMPARE_FILE) or {}
+    methods = saved.get("bonuses")
+    if params.bonuses or params.agents:  # the methods asked for, by agent and bonus (those not found are skipped)
+        agents = params.agents or saved.get("agents") or DEFAULT_AGENTS
+        found = {m.rpartition("+")[2] if "+" in m else ("none" if m in AGENTS else m) for m in methods or []}
+        bonuses = params.bonuses or sorted(found) or DEFAULT_BONUSES
+        methods = [method_label(a, b) for a in agents for b in bonuses]
     summary = summarise(
         out,
-        bonuses=params.bonuses or saved.get("bonuses"),
+        bonuses=methods,
         seeds=params.seeds or saved.get("seeds"),
         total_steps=params.total_steps or saved.get("total_steps"),
     )
@@ -164,8 +191,11 @@ def _check_train_settings(given: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in given.items() if k not in sweep.ENGINE_FIELDS}
 
 
-def _check_axes(bonuses: list[str], seeds: list[int], params: CompareParams) -> None:
-    for name, values in (("--bonus", bonuses), ("--seeds", seeds)):
+def _check_axes(bonuses: list[str], seeds: list[int], params: CompareParams, agents: list[str]) -> None:
+    unknown = [a for a in agents if a not in AGENTS]
+    if unknown:
+        raise ConfigError(f"--agents {unknown[0]!r}: choose from {', '.join(AGENTS)}")
+    for name, values in (("--bonus", bonuses), ("--agents", agents), ("--seeds", seeds)):
         dups = sorted({v for v in values if values.count(v) > 1}, key=str)
         if dups:
             raise ConfigError(f"{name} lists {', '.join(map(str, dups))} more than once")
@@ -181,7 +211,8 @@ def _plan(params: CompareParams) -> dict[str, Any]:
     bonuses = list(params.bonuses or DEFAULT_BONUSES)
     seeds = list(params.seeds or DEFAULT_SEEDS)
     total = DEFAULT_TOTAL_STEPS if params.total_steps is None else params.total_steps
-    _check_axes(bonuses, seeds, params)
+    agents = list(params.agents or DEFAULT_AGENTS)
+    _check_axes(bonuses, seeds, params, agents)
     check_game(game)
     tokens, given = list(params.train_args), _check_train_settings(params.train_settings)
     if "reset_after_obs_init" not in given:
@@ -190,25 +221,44 @@ def _plan(params: CompareParams) -> dict[str, Any]:
         given["reset_after_obs_init"] = True
         tokens = [*tokens, "--reset-after-obs-init"]
     given.setdefault("torch_threads", 1)  # several runs share the machine's cores
-    base = resolve(
-        TrainConfig(game=game, num_envs=params.num_envs, total_steps=max(total, 1), **{**given, "progress": False})
-    )
-    if total < base.batch_size:
-        raise ConfigError(
-            f"--total-steps {total} is less than one rollout (num_envs x num_steps = "
-            f"{base.num_envs} x {base.num_steps} = {base.batch_size})"
-        )
     out = params.out or _default_out(game)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} exists and is not a directory")
-    trials = []
-    for bonus in bonuses:
-        for seed in seeds:
-            name = f"{bonus}-s{seed}"
-            # absolute: the children run in the Ray worker's directory, not ours
-            cfg = prepare_config(dataclasses.replace(base, bonus=bonus, seed=seed, run_dir=str(out.absolute() / name)))
-            trials.append(sweep.Trial(name, cfg, {}, state=sweep.run_state(out / name, cfg, "this comparison")))
-    plan = {"out": out, "game": game, "bonuses": bonuses, "seeds": seeds, "total_steps": total}
+    trials, methods, notes = [], [], []
+    for agent in agents:
+        settings = {**(RAINBOW_SETTINGS if agent == "rainbow" else {}), **family_settings(given, agent)}
+        base = resolve(
+            TrainConfig(
+                game=game,
+                agent=agent,
+                num_envs=params.num_envs,
+                total_steps=max(total, 1),
+                **{**settings, "progress": False},
+            )
+        )
+        if agent == "ppo" and total < base.batch_size:
+            raise ConfigError(
+                f"--total-steps {total} is less than one rollout (num_envs x num_steps = "
+                f"{base.num_envs} x {base.num_steps} = {base.batch_size})"
+            )
+        runs_before = len(trials)
+        for bonus in bonuses:
+            if not bonus_runs_with(bonus, agent, base.plugins):
+                notes.append(f"--bonus {bonus} does not support --agent {agent}: left out for {agent}")
+                continue
+            methods.append(method_label(agent, bonus))
+            for seed in seeds:
+                name = f"{bonus}-s{seed}" if agent == "ppo" else f"{agent}-{bonus}-s{seed}"
+                # absolute: the children run in the Ray worker's directory, not ours
+                run_dir = str(out.absolute() / name)
+                cfg = prepare_config(dataclasses.replace(base, bonus=bonus, seed=seed, run_dir=run_dir))
+                trials.append(sweep.Trial(name, cfg, {}, state=sweep.run_state(out / name, cfg, "this comparison")))
+        if len(trials) == runs_before:
+            raise ConfigError(f"no run of this comparison uses --agent {agent} ({notes[-1]}); add --bonus none")
+    for note in notes:
+        print(f"partaware: note: {note}", file=sys.stderr)
+    # the summary's rows: one per method (the bonus for PPO, rainbow / rainbow+<bonus> for Rainbow)
+    plan = {"out": out, "game": game, "bonuses": methods, "agents": agents, "seeds": seeds, "total_steps": total}
     return {**plan, "num_envs": params.num_envs, "train_args": tokens, "trials": trials}
 
 

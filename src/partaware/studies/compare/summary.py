@@ -16,6 +16,7 @@ from ... import stats
 from ...config import ATTENTION_CELLS
 from ...fileio import write_text_atomic
 from ...metrics import read_jsonl
+from ..common.methods import method_label
 
 #: what the command records of a comparison (its budget among it), beside the run directories
 COMPARE_FILE = "compare.json"
@@ -72,7 +73,8 @@ def _read_run(run_dir: Path, budget: int | None) -> dict[str, Any] | None:
         drift[key.replace("z", "z_rel_l1", 1)] = drift[key] * z_scale
     return {
         "dir": str(run_dir),
-        "bonus": cfg.get("bonus"),
+        # the method: the bonus for PPO (as before agents existed), rainbow / rainbow+<bonus> for Rainbow
+        "bonus": None if cfg.get("bonus") is None else method_label(cfg.get("agent"), cfg.get("bonus")),
         "seed": cfg.get("seed"),
         "game": cfg.get("game"),
         "steps": last_step,

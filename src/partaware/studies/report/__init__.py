@@ -15,9 +15,14 @@ under RUNS_ROOT, e.g. the trials of a ``partaware sweep`` folder):
 * the IDM's training accuracy ``loss/idm_acc`` of its update rows, where it logged one (part-rnd and the
   other IDM bonuses).
 
-Runs are grouped by game (its short name, so any spelling of a game is one game), method and seed. A run set
+Runs are grouped by game (its short name, so any spelling of a game is one game), method and seed. A method is
+the agent family and its bonus (config.json's ``agent``, ``ppo`` for a run recorded before that setting): a PPO
+run is named by its bonus (``rnd``, ``part-rnd``, ...), a Rainbow run ``rainbow`` (no bonus; its row sits under
+the paper's Rainbow+ε-greedy) or ``rainbow+<bonus>``. Each row names the environment protocol its runs ran
+under (``protocol``, ``rnd`` for an older run); a method run under two protocols is two rows, never one. A run set
 is *mixed* (refused with one line unless ``--allow-mixed``) when its scores are not measured under one
-protocol (:data:`.runs.PROTOCOL_FIELDS` differ anywhere, or :data:`.runs.PER_GAME_FIELDS` within a game),
+protocol (:data:`.runs.PROTOCOL_FIELDS` differ between runs of one agent family under one protocol, or
+:data:`.runs.PER_GAME_FIELDS` within a game),
 or when the runs of one game and bonus differ in any other setting that changes what is learned
 (everything but :data:`.runs.UNCOMPARED_FIELDS`): their mean over seeds would average two methods. With
 ``--allow-mixed`` such runs become separate methods labelled by what differs (``part-rnd (code_n=3)``) and
@@ -38,6 +43,7 @@ from .paper import (
     PAPER_BUDGET_STEPS,
     PAPER_GAME_ORDER,
     PAPER_PRINTED_CHANGE,
+    PAPER_PROTOCOL_OF_ROW,
     PAPER_ROW_OF_BONUS,
     PAPER_SEEDS,
     PAPER_TABLE2,
@@ -78,6 +84,7 @@ __all__ = [
     "PAPER_BUDGET_STEPS",
     "PAPER_GAME_ORDER",
     "PAPER_PRINTED_CHANGE",
+    "PAPER_PROTOCOL_OF_ROW",
     "PAPER_ROW_OF_BONUS",
     "PAPER_SEEDS",
     "PAPER_TABLE2",

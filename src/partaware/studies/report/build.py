@@ -147,6 +147,7 @@ def _run_row(r: Run, root: Path) -> dict[str, Any]:
         "dir": rel_path(r.path, root),
         "game": r.game,
         "method": r.method,
+        "agent": r.agent,
         "bonus": r.bonus,
         "seed": r.seed,
         "total_steps": r.cfg.total_steps,

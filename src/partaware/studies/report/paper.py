@@ -72,8 +72,19 @@ PAPER_PRINTED_CHANGE: dict[str, float] = {
     "Solaris": 81.5,
     "MontezumaRevenge": 2.8,
 }
-#: our bonus -> the Table II row it reproduces (the paper's baseline is reference RND's PPO, so is ours)
-PAPER_ROW_OF_BONUS = {"rnd": "PPO+RND", "part-rnd": "Ours"}
+#: our method -> the Table II row it reproduces (the paper's baseline is reference RND's PPO, so is ours; its
+#: Rainbow+epsilon-greedy row is Taiga et al.'s Dopamine Rainbow, as is our ``rainbow``)
+PAPER_ROW_OF_BONUS = {"rnd": "PPO+RND", "part-rnd": "Ours", "rainbow": "Rainbow+ε-greedy"}
+#: The environment protocol of each of the paper's rows: the four Rainbow rows are Taiga et al.'s (ICLR 2020)
+#: Dopamine runs, which the paper cites; PPO+RND and Ours follow reference RND (Section V-E).
+PAPER_PROTOCOL_OF_ROW = {
+    "Rainbow+ε-greedy": "Dopamine",
+    "Rainbow+CTS": "Dopamine",
+    "Rainbow+PixelCNN": "Dopamine",
+    "Rainbow+ICM": "Dopamine",
+    "PPO+RND": "RND",
+    "Ours": "RND",
+}
 #: The paper's budget: Table I reports 50M, 100M and 200M steps and Fig. 12's axis is "total environment
 #: steps"; the paper states no other, so Table II's scores are read as the end of 200M steps (like the
 #: `paper-table2` sweep preset, we read its steps as agent steps, 4 frames each).

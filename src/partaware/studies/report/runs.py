@@ -14,12 +14,13 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel
 
-from ...config import EXECUTION_FIELDS, TrainConfig, load_json
+from ...config import AGENTS, EXECUTION_FIELDS, TrainConfig, load_json, resolve
 from ...errors import UserError
 from ...games import short_name
 from ...loaders import EpisodeRow, FileFormatError, JsonlRead, MetricsRow, read_json, read_jsonl
 from ...metrics import EPISODES_FILE, METRICS_FILE
 from ...run.rundir import is_run_dir
+from ..common.methods import method_label
 from .paper import PAPER_GAME_ORDER
 
 #: the files `partaware idm-accuracy` writes (Table I protocol), looked for anywhere under RUNS_ROOT
@@ -27,12 +28,19 @@ IDM_ACCURACY_GLOB = "idm-accuracy*.json"
 #: Settings never compared between the runs of one method: how a run was executed (the config's own
 #: execution fields), and the seed, which tells the runs of a method apart.
 UNCOMPARED_FIELDS = EXECUTION_FIELDS | {"seed"}
-#: the bonuses whose rows come first, in this order: none, the paper's baseline and the paper's method
+#: the methods whose rows come first, in this order: none, the paper's baseline and the paper's method (the
+#: other families' methods, ``rainbow`` and ``rainbow+<bonus>``, follow by name)
 LEAD_METHODS = ("none", "rnd", "part-rnd")
-#: Settings of the protocol every score is measured under (Section V-E): one value across the whole set.
+#: Settings of the protocol every score is measured under (Section V-E): one value across the runs of one agent
+#: family under one environment protocol (``protocol``: a Rainbow run under Dopamine's protocol has 1 env and a
+#: 27,000-step episode cap, a PPO run under RND's 128 envs and 4,500 steps; each is compared with its own kind).
 PROTOCOL_FIELDS = ("num_envs", "num_steps", "frame_skip", "sticky_action_prob", "max_episode_steps")
-#: Settings that must agree within a game: its budget (and, for SpriteMaze, which maze).
+#: Settings that must agree within a game (for one agent family under one protocol): its budget (and, for
+#: SpriteMaze, which maze).
 PER_GAME_FIELDS = ("total_steps", "maze_size")
+#: Settings that tell methods apart rather than make a mixed set: the agent family and its environment protocol
+#: (a method's runs under two protocols are two rows, the protocol in the second's name)
+SETUP_FIELDS = ("agent", "protocol")
 
 
 class RunSetError(UserError):
@@ -67,6 +75,20 @@ class Run:
     @property
     def bonus(self) -> str:
         return self.cfg.bonus
+
+    @property
+    def agent(self) -> str:
+        return self.cfg.agent
+
+    @property
+    def protocol(self) -> str:
+        """The environment protocol the run ran under (``rnd`` for a run recorded before the setting existed)."""
+        return self.cfg.protocol or AGENTS.get(self.cfg.agent, "rnd")
+
+    @property
+    def label(self) -> str:
+        """The method's name without what sets its variants apart: the bonus for PPO, ``rainbow[+bonus]``."""
+        return method_label(self.cfg.agent, self.cfg.bonus)
 
     @property
     def seed(self) -> int:
@@ -138,7 +160,9 @@ def load_run(path: Path) -> Run | None:
     read as a training config raises :class:`partaware.errors.ConfigError` naming the file; a damaged log
     raises :class:`RunLogsError` (one line naming the file and the line); what was cut is in ``Run.notes``."""
     path = Path(path)
-    cfg = load_json(path / "config.json")
+    # A run recorded before the agent family and its protocol were settings has neither: resolve gives it the
+    # values it ran with (ppo, the rnd protocol); a recorded config's other values are all set already.
+    cfg = resolve(load_json(path / "config.json"))
     notes: list[str] = []
     rows = sorted(_read_log(path / METRICS_FILE, MetricsRow, notes).rows, key=lambda r: r.global_step)
     curve = [(r.global_step, r.return_mean_100) for r in rows if is_number(r.return_mean_100)]
@@ -165,7 +189,7 @@ def load_run(path: Path) -> Run | None:
         last_step=int(last),
         idm_steps=np.array([p[0] for p in idm], dtype=np.float64),
         idm_acc=np.array([p[1] for p in idm], dtype=np.float64),
-        method=cfg.bonus,
+        method=method_label(cfg.agent, cfg.bonus),
         notes=notes,
     )
 
@@ -248,7 +272,7 @@ def rel_path(path: Path, root: Path) -> str:
 
 
 def _method_fields() -> list[str]:
-    skip = UNCOMPARED_FIELDS | set(PROTOCOL_FIELDS) | set(PER_GAME_FIELDS) | {"game", "bonus"}
+    skip = UNCOMPARED_FIELDS | set(PROTOCOL_FIELDS) | set(PER_GAME_FIELDS) | set(SETUP_FIELDS) | {"game", "bonus"}
     return [f.name for f in dataclasses.fields(TrainConfig) if f.name not in skip]
 
 
@@ -256,22 +280,33 @@ def check_run_set(runs: list[Run], root: Path, allow_mixed: bool) -> list[str]:
     """Label every run's method and check that the set can be reported together (see the module docstring).
     Raises :class:`RunSetError` on a mixed set unless ``allow_mixed``; returns what differs (for the page)."""
     problems: list[str] = []
-    for f, by_value in _differences(runs, PROTOCOL_FIELDS).items():
-        problems.append(_describe(f, by_value, root))
+    setups = sorted({(r.agent, r.protocol) for r in runs})
+    for agent, protocol in setups:  # a family under one protocol is measured one way (PROTOCOL_FIELDS)
+        kind = [r for r in runs if (r.agent, r.protocol) == (agent, protocol)]
+        where = f"{agent} under the {protocol} protocol: " if len(setups) > 1 else ""
+        for f, by_value in _differences(kind, PROTOCOL_FIELDS).items():
+            problems.append(where + _describe(f, by_value, root))
+    # a method (family and bonus) run under two protocols is two rows: the second protocol is in its name
+    protocols_of = {label: sorted({r.protocol for r in runs if r.label == label}) for label in {r.label for r in runs}}
     games = sorted({r.game for r in runs})
     for game in games:
         in_game = [r for r in runs if r.game == game]
-        for f, by_value in _differences(in_game, PER_GAME_FIELDS).items():
-            problems.append(f"{game}: " + _describe(f, by_value, root))
-        for bonus in sorted({r.bonus for r in in_game}):
-            group = [r for r in in_game if r.bonus == bonus]
+        for agent, protocol in setups:
+            kind = [r for r in in_game if (r.agent, r.protocol) == (agent, protocol)]
+            where = f"{game} {agent} under the {protocol} protocol: " if len(setups) > 1 else f"{game}: "
+            for f, by_value in _differences(kind, PER_GAME_FIELDS).items():
+                problems.append(where + _describe(f, by_value, root))
+        for label, protocol in sorted({(r.label, r.protocol) for r in in_game}):
+            group = [r for r in in_game if (r.label, r.protocol) == (label, protocol)]
+            name = label if len(protocols_of[label]) == 1 else f"{label} ({protocol} protocol)"
             diff = _differences(group, _method_fields())
             for f, by_value in diff.items():
-                problems.append(f"{game} {bonus}: " + _describe(f, by_value, root))
+                problems.append(f"{game} {name}: " + _describe(f, by_value, root))
             for r in group:
-                r.method = bonus
+                r.method = name
                 if diff:
-                    r.method += " (" + ", ".join(f"{f}={show_value(getattr(r.cfg, f))}" for f in diff) + ")"
+                    shown = ", ".join(f"{f}={show_value(getattr(r.cfg, f))}" for f in diff)
+                    r.method = f"{label} ({shown})" if name == label else f"{label} ({protocol} protocol, {shown})"
     if problems and not allow_mixed:
         more = (
             f" (and {len(problems) - 1} more difference{'s' if len(problems) > 2 else ''})" if len(problems) > 1 else ""
@@ -294,7 +329,8 @@ def check_run_set(runs: list[Run], root: Path, allow_mixed: bool) -> list[str]:
 
 
 def method_key(method: str) -> tuple[int, str]:
-    """No bonus, the paper's baseline (PPO+RND) and its method lead; every other bonus follows by name."""
+    """No bonus, the paper's baseline (PPO+RND) and its method lead; every other method (bonus, or
+    ``rainbow[+bonus]``) follows by name."""
     bonus = method.split(" (")[0]
     return (LEAD_METHODS.index(bonus) if bonus in LEAD_METHODS else len(LEAD_METHODS), method)
 

@@ -14,17 +14,22 @@ from ..common.formats import format_steps
 from .reference import reference_score
 from .runs import Run
 
-#: The environment protocol of a run whose config names none: every run of this package so far ran under
-#: the protocol of RND (Burda et al. 2019) that the paper follows (Section V-E; docs/protocol.md).
+#: The environment protocol of a run whose config names none: every run of this package before the ``protocol``
+#: setting ran under the protocol of RND (Burda et al. 2019) that the paper follows (Section V-E; docs/protocol.md).
 DEFAULT_ENV_PROTOCOL = "RND"
+#: the config's protocol names (config.PROTOCOL_DEFAULTS) as the tables write them
+PROTOCOL_NAMES = {"rnd": "RND", "dopamine": "Dopamine"}
 
 #: points of the common step grid the seeds of one curve are interpolated onto
 CURVE_POINTS = 200
 
 
 def env_protocol(run: Run) -> str:
-    """The environment protocol a run ran under, as its config records it (``env_protocol``), else
-    :data:`DEFAULT_ENV_PROTOCOL`."""
+    """The environment protocol a run ran under, in the tables' words: its config's ``protocol`` (``rnd`` ->
+    RND, ``dopamine`` -> Dopamine), else an older record's ``env_protocol``, else :data:`DEFAULT_ENV_PROTOCOL`."""
+    protocol = getattr(run.cfg, "protocol", None)
+    if isinstance(protocol, str) and protocol:
+        return PROTOCOL_NAMES.get(protocol, protocol)
     recorded = getattr(run.cfg, "env_protocol", None)
     return recorded if isinstance(recorded, str) and recorded else DEFAULT_ENV_PROTOCOL
 

@@ -11,6 +11,7 @@ from .paper import (
     PAPER_BUDGET_STEPS,
     PAPER_GAME_ORDER,
     PAPER_PRINTED_CHANGE,
+    PAPER_PROTOCOL_OF_ROW,
     PAPER_ROW_OF_BONUS,
     PAPER_SEEDS,
     PAPER_TABLE2,
@@ -49,7 +50,7 @@ def _setup_caveats(groups: dict[tuple[str, str], list[Run]], runs: list[Run]) ->
     if seeds and seeds != [PAPER_SEEDS]:
         out.append(_caveat("seeds", "note", f"Seeds: the paper averages exactly {PAPER_SEEDS} seeds per cell; "
                            f"here a cell has {', '.join(map(str, seeds))}."))  # fmt: skip
-    protocol = sorted({(r.cfg.num_envs, r.cfg.num_steps) for r in runs})
+    protocol = sorted({(r.cfg.num_envs, r.cfg.num_steps) for r in runs if r.agent == "ppo"})  # PPO's rollout
     if protocol and protocol != [(128, 128)]:
         shown = ", ".join(f"{e} x {s}" for e, s in protocol)
         out.append(_caveat("protocol", "note", "Protocol: the paper uses 128 envs x 128 steps per rollout "
@@ -90,13 +91,16 @@ def caveats(
         out.append(_caveat("left-out", "strong", "Left out, logs that do not read: " + "; ".join(left_out) + "."))
     if cut:
         out.append(_caveat("cut", "note", "Logs read in part (the rest cut): " + "; ".join(cut) + "."))
+    counterparts = "rnd (PPO+RND) and part-rnd (Ours)"
+    if any(r.agent == "rainbow" for r in runs):
+        counterparts = "rainbow (Rainbow+ε-greedy, Dopamine's Rainbow as Taiga et al. ran it), " + counterparts
     out.append(
         _caveat(
             "baselines",
             "note",
             "The paper's rows are its published numbers, copied as printed; the four Rainbow rows are "
-            "results the paper cites from other work ([33], [6], [7], [13]), not runs of this repository. Only "
-            "rnd (PPO+RND) and part-rnd (Ours) have counterparts here.",
+            "results the paper cites from other work ([33], [6], [7], [13]), under Dopamine's protocol, not "
+            f"runs of this repository. Only {counterparts} have counterparts here.",
         )
     )
     return out
@@ -130,12 +134,31 @@ def table2(groups: dict[tuple[str, str], list[Run]]) -> dict[str, Any]:
         "protocol_of_method": {
             m: sorted({env_protocol(r) for (_, m2), rs in groups.items() if m2 == m for r in rs}) for m in methods
         },
+        "paper_protocol_of_row": PAPER_PROTOCOL_OF_ROW,
         "our_change": our_change,
         "change_formula": "100 * (part-rnd - rnd) / |rnd|, of the means over seeds (the paper: (Ours - PPO+RND) / "
         "PPO+RND)",
     }
     result["source_of_method"] = {m: our_source(result, m) for m in methods}  # the display text of the cell
+    result["rows"] = row_order(result)
     return result
+
+
+def row_order(t: dict[str, Any]) -> list[dict[str, str]]:
+    """The rows of Table II in the order they are shown: the paper's rows as printed, each of our rows that
+    reproduces a Rainbow row right under that row (``rainbow`` under Rainbow+ε-greedy), then our other rows,
+    in their order (as before Rainbow: the PPO rows come after the paper's, the relative changes follow)."""
+    beside = {}
+    for m in t["our_methods"]:
+        row = t["paper_row_of_method"].get(m)
+        if row is not None and row.startswith("Rainbow"):
+            beside.setdefault(row, []).append(m)
+    rows = []
+    for paper_row in t["paper"]:
+        rows.append({"kind": "paper", "method": paper_row})
+        rows += [{"kind": "ours", "method": m} for m in beside.get(paper_row, [])]
+    placed = {m for ms in beside.values() for m in ms}
+    return rows + [{"kind": "ours", "method": m} for m in t["our_methods"] if m not in placed]
 
 
 def our_source(t: dict[str, Any], method: str) -> str:
@@ -163,10 +186,13 @@ def table2_markdown(report: dict[str, Any]) -> str:
         "| method | source | " + " | ".join(games) + " |",
         "|---|---|" + "---|" * len(games),
     ]
-    for method, row in t["paper"].items():
-        cells = [f"{row[g]:,}" if g in row else "-" for g in games]
-        lines.append(f"| {method} | paper, Table II | " + " | ".join(cells) + " |")
-    for method in t["our_methods"]:
+    for entry in t.get("rows") or row_order(t):
+        method = entry["method"]
+        if entry["kind"] == "paper":
+            row = t["paper"][method]
+            cells = [f"{row[g]:,}" if g in row else "-" for g in games]
+            lines.append(f"| {method} | paper, Table II | " + " | ".join(cells) + " |")
+            continue
         cells = []
         for g in games:
             s = t["ours"][method].get(g)
@@ -185,6 +211,13 @@ def table2_markdown(report: dict[str, Any]) -> str:
     )
     lines.append("| part-rnd vs rnd | this repo | " + " | ".join(mine) + " |")
     lines += ["", f"Relative change: {t['change_formula']}.", ""]
+    protocols = t.get("paper_protocol_of_row") or {}
+    if protocols:  # our rows say theirs in the source column; the paper's rows say theirs here
+        by_protocol: dict[str, list[str]] = {}
+        for row, protocol in protocols.items():
+            by_protocol.setdefault(protocol, []).append(row)
+        shown = "; ".join(f"{', '.join(rows)}: {p} protocol" for p, rows in by_protocol.items())
+        lines += [f"Environment protocol of the paper's rows: {shown}.", ""]
     for c in report["caveats"]:  # the strong ones (budget far below the paper's, unfinished, mixed) in bold
         lines.append(f"- **{c['text']}**" if c["level"] == "strong" else f"- {c['text']}")
     lines.append("")

@@ -13,6 +13,10 @@ The decision is taken again at the start of every attempt, so a trial whose proc
 a lost node) is retried by the driver and resumes from its own last checkpoint, never from scratch; a
 trial whose child refused its input (exit status 2) is not retried: another attempt would be refused too.
 
+The agent family is an axis like the bonus (``--agents rainbow ppo``): the grid's fixed settings and axes of
+one family (``num_steps`` is PPO's, ``replay_capacity`` Rainbow's) reach that family's trials only, and a bonus
+an agent does not support is left out for that agent with a note (refused when it leaves an agent no trial).
+
 Everything is checked before the first trial starts (every trial's config through
 ``partaware.run.prepare_config``, every existing run directory against the config it must have, the
 cluster's address and resources); bad input is a :class:`~partaware.errors.ConfigError`, one line.
@@ -74,6 +78,8 @@ class SweepParams:
     file: Path | None = None
     games: tuple[str, ...] | None = None
     bonuses: tuple[str, ...] | None = None
+    #: agent families (an axis over the variants, as bonuses are); None: the preset's, the file's, else ppo
+    agents: tuple[str, ...] | None = None
     seeds: tuple[int, ...] | None = None
     #: (field, values) pairs: one value is fixed for every trial, several are an axis
     sets: tuple[tuple[str, list[Any]], ...] = ()
@@ -103,14 +109,17 @@ def _plan(params: SweepParams) -> tuple[dict[str, Any], Path, list[Trial]]:
     sets = list(params.sets)
     if params.total_steps is not None:
         sets.append(("total_steps", [params.total_steps]))
-    spec = make_spec(params.preset, file_data, params.games, params.bonuses, params.seeds, sets)
+    spec = make_spec(params.preset, file_data, params.games, params.bonuses, params.seeds, sets, agents=params.agents)
     name = params.preset or (file_data or {}).get("preset") or (params.file.stem if params.file else "grid")
     out = params.out or Path("runs") / f"sweep-{name}"
     threads = max(1, math.ceil(params.cpus_per_trial))
     defaults: dict[str, Any] = {"torch_threads": threads, "env_threads": threads}
     if params.plugins:
         defaults["plugins"] = list(params.plugins)
-    trials = build_trials(spec, out, defaults=defaults)
+    left_out: list[str] = []
+    trials = build_trials(spec, out, defaults=defaults, left_out=left_out)
+    for note in left_out:  # e.g. the smoke preset's rnd with --agents rainbow: said, not refused
+        print(f"partaware: note: {note}", file=sys.stderr)
     plan_states(trials)
     return spec, out, trials
 

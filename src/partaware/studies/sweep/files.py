@@ -1,7 +1,7 @@
 """Sweep files (TOML, or YAML when PyYAML is installed): read and checked whole before any of it is used.
 
-A sweep file may hold ``preset``, ``games``, ``bonuses``, ``seeds``, ``set`` (train field -> one value, or a
-list of values: a grid axis) and ``variants`` (a list of tables of train fields, each one trial
+A sweep file may hold ``preset``, ``games``, ``bonuses``, ``agents``, ``seeds``, ``set`` (train field -> one
+value, or a list of values: a grid axis) and ``variants`` (a list of tables of train fields, each one trial
 configuration). :class:`SweepFile` is its schema: every key, every type and every setting against the train
 flag it names, so a mistake anywhere in the file is one :class:`~partaware.loaders.FileFormatError` line
 that names the file and the field, never a traceback later in the grid's construction.
@@ -16,7 +16,7 @@ from typing import Any
 import pydantic
 from pydantic_core import PydanticCustomError
 
-from ...config import TrainConfig
+from ...config import AGENTS, TrainConfig
 from ...errors import ConfigError
 from ...loaders import FileFormatError, validate
 from .spec import INSTALL_HINT, SWEEP_PRESETS, setting_value
@@ -74,9 +74,18 @@ class SweepFile(pydantic.BaseModel):
     preset: str | None = None
     games: list[str] | None = pydantic.Field(None, min_length=1)
     bonuses: list[str] | None = pydantic.Field(None, min_length=1)
+    agents: list[str] | None = pydantic.Field(None, min_length=1)
     seeds: list[int] | None = pydantic.Field(None, min_length=1)
     settings: Settings | None = pydantic.Field(None, alias="set")  # type: ignore[valid-type]
     variants: list[Variant] | None = pydantic.Field(None, min_length=1)  # type: ignore[valid-type]
+
+    @pydantic.field_validator("agents")
+    @classmethod
+    def _known_agents(cls, value: list[str] | None) -> list[str] | None:
+        unknown = [a for a in value or [] if a not in AGENTS]
+        if unknown:
+            raise _refusal(f"unknown agent {unknown[0]!r}; choose from {', '.join(AGENTS)}")
+        return value
 
     @pydantic.field_validator("preset")
     @classmethod

@@ -11,7 +11,7 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 from ...checks import flag
-from ...config import TrainConfig
+from ...config import AGENTS, TrainConfig
 from ...errors import ConfigError
 
 INSTALL_HINT = 'the sweep engine needs Ray: pip install -e ".[sweep]" (or pip install "ray[tune]==2.60.0")'
@@ -26,6 +26,8 @@ _NONE_WORDS = ("none", "null")
 _TRUE_WORDS = ("true", "yes", "on", "1")
 _FALSE_WORDS = ("false", "no", "off", "0")
 
+#: Settings of a seconds-long trial. Those of one agent family (num_steps, ... for PPO; the replay's for Rainbow)
+#: reach that family's trials only (:func:`family_settings`), so one preset serves ``--agents rainbow ppo``.
 TINY = {
     "num_envs": 4,
     "num_steps": 16,
@@ -33,7 +35,27 @@ TINY = {
     "update_epochs": 1,
     "obs_norm_init_iters": 1,
     "torch_threads": 1,
+    # Rainbow: a small replay memory that starts learning after 100 adds, a metrics row every 100 agent steps,
+    # and a target sync within the smoke budget (Dopamine's 1M / 20,000 / 10,000 / 8,000 take hours)
+    "replay_capacity": 2_000,
+    "learning_starts": 100,
+    "iteration_steps": 100,
+    "target_update_period": 100,
 }
+
+
+def field_family(name: str) -> str | None:
+    """The one agent family that reads TrainConfig field ``name`` (its ``agent`` metadata), None for every family."""
+    field = _FIELDS.get(name)
+    return None if field is None else field.metadata.get("agent")
+
+
+def family_settings(settings: dict[str, Any], agent: str) -> dict[str, Any]:
+    """The grid's settings that reach a trial of ``agent``: a setting of another family is left out, not
+    refused (a sweep's fixed settings and axes serve every agent of ``--agents``: ``--set num_steps=64`` shapes
+    its PPO trials, ``--set replay_capacity=50000`` its Rainbow ones)."""
+    return {k: v for k, v in settings.items() if field_family(k) in (None, agent)}
+
 
 #: The paper's experiments. Budgets: the paper states one budget, 200M steps (Table I, Seaquest, and the
 #: curves of Fig. 12 "total environment steps"); we use it for every game of Table II, as agent steps summed
@@ -160,10 +182,12 @@ def make_spec(
     bonuses: Sequence[str] | None = None,
     seeds: Sequence[int] | None = None,
     sets: Sequence[tuple[str, list[Any]]] = (),
+    agents: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Merge a preset, a sweep file and the command line's axes (in that order, later wins) into one spec:
     ``games``, ``variants`` (list of field dicts), ``seeds``, ``fixed`` (one value each), ``axes`` (field ->
-    values, a product)."""
+    values, a product). Agents (``--agents``, a file's ``agents``) are an axis over the variants, as bonuses
+    are: each variant is run by each agent (a variant's own ``agent`` is replaced)."""
     file_data = file_data or {}
     preset = preset or file_data.get("preset")
     if preset is not None and preset not in SWEEP_PRESETS:
@@ -176,18 +200,19 @@ def make_spec(
         "fixed": base.get("fixed", {}),
         "axes": {},
     }
-    layers: list[tuple[Any, Any, Any, list[tuple[str, list[Any]]]]] = [
+    layers: list[tuple[Any, Any, Any, Any, list[tuple[str, list[Any]]]]] = [
         (
             file_data.get("games"),
             file_data.get("bonuses"),
+            file_data.get("agents"),
             file_data.get("seeds"),
             [(k, v if isinstance(v, list) else [v]) for k, v in file_data.get("set", {}).items()],
         ),
-        (games, bonuses, seeds, list(sets)),
+        (games, bonuses, agents, seeds, list(sets)),
     ]
     if file_data.get("variants"):
         spec["variants"] = [dict(v) for v in file_data["variants"]]
-    for g, b, s, axes in layers:
+    for g, b, a, s, axes in layers:
         if g:
             spec["games"] = list(g)
         if s:
@@ -196,8 +221,15 @@ def make_spec(
             spec["variants"] = _dedupe_dicts(
                 [{**{k: v for k, v in var.items() if k != "bonus"}, "bonus": x} for var in spec["variants"] for x in b]
             )
+        if a:  # agents likewise replace the variants' agent
+            unknown = [x for x in a if x not in AGENTS]
+            if unknown:
+                raise ConfigError(f"--agents {unknown[0]!r}: choose from {', '.join(AGENTS)}")
+            spec["variants"] = _dedupe_dicts(
+                [{**{k: v for k, v in var.items() if k != "agent"}, "agent": x} for var in spec["variants"] for x in a]
+            )
         for key, values in axes:
-            if key in ("game", "seed", "bonus"):
+            if key in ("game", "seed", "bonus", "agent"):
                 raise ConfigError(f"--set {key}: use --{'seeds' if key == 'seed' else key + 's'} for this axis")
             spec["fixed"].pop(key, None)
             spec["axes"].pop(key, None)
@@ -207,6 +239,10 @@ def make_spec(
                 spec["fixed"][key] = values[0]
             else:
                 spec["axes"][key] = list(values)
+    agents_asked = list(agents or file_data.get("agents") or [])  # the layer that set the agents
+    dups = sorted({x for x in agents_asked if agents_asked.count(x) > 1})
+    if dups:
+        raise ConfigError(f"agents lists {', '.join(dups)} more than once")
     for name, values in (("games", spec["games"]), ("seeds", spec["seeds"]), *spec["axes"].items()):
         dups = sorted({str(v) for v in values if values.count(v) > 1})
         if dups:

@@ -12,12 +12,12 @@ from pathlib import Path
 from typing import Any
 
 from ...checks import flag
-from ...config import RESUME_OVERRIDES, TrainConfig, load_json
+from ...config import AGENT_DEFAULTS, RESUME_OVERRIDES, TrainConfig, load_json, resolve
 from ...errors import ConfigError, UserError
 from ...games import check_game, short_name
 from ...metrics import read_jsonl
 from ...run import prepare_config
-from .spec import as_flags
+from .spec import as_flags, family_settings
 
 
 @dataclasses.dataclass
@@ -38,9 +38,12 @@ def _fmt_value(v: Any) -> str:
     return format(v, "g") if isinstance(v, float) else str(v)
 
 
-def trial_name(game: str, bonus: str, seed: int, extra: dict[str, Any]) -> str:
-    """``<game>-<bonus>[-<field>=<value>...]-s<seed>``: readable, and unique within a sweep."""
-    parts = [short_name(game), bonus, *(f"{k}={_fmt_value(v)}" for k, v in extra.items()), f"s{seed}"]
+def trial_name(game: str, bonus: str, seed: int, extra: dict[str, Any], agent: str = "ppo") -> str:
+    """``<game>[-<agent>]-<bonus>[-<field>=<value>...]-s<seed>``: readable, and unique within a sweep. The agent
+    is named when it is not ppo (``Seaquest-rainbow-none-s1``, as train's default run directory), so the trials
+    of a PPO sweep keep the names they always had."""
+    family = [] if agent == "ppo" else [agent]
+    parts = [short_name(game), *family, bonus, *(f"{k}={_fmt_value(v)}" for k, v in extra.items()), f"s{seed}"]
     return "-".join(parts).replace("/", "_").replace(" ", "_")
 
 
@@ -56,11 +59,32 @@ def prepare_trial(name: str, values: dict[str, Any], shown: dict[str, Any]) -> T
         raise ConfigError(f"trial {name} ({flags}): {exc}") from None
 
 
-def build_trials(spec: dict[str, Any], out: Path, defaults: dict[str, Any] | None = None) -> list[Trial]:
+def bonus_runs_with(bonus: str, agent: str, plugins: list[str]) -> bool:
+    """Whether ``bonus`` supports ``agent`` (its class's ``agents``); True for a name the registry does not know,
+    which :func:`prepare_trial` then refuses with its own line."""
+    from ...bonus.registry import bonus_class, load_plugins
+
+    try:
+        load_plugins(plugins)
+        return agent in bonus_class(bonus).agents
+    except UserError:
+        return True
+
+
+def build_trials(
+    spec: dict[str, Any], out: Path, defaults: dict[str, Any] | None = None, left_out: list[str] | None = None
+) -> list[Trial]:
     """Every trial of the spec, each config resolved and validated (nothing is created). Identical configs
     (an ablation's default that two figures share) become one trial. ``defaults`` are engine choices (e.g.
-    thread counts) that a grid value overrides."""
+    thread counts) that a grid value overrides.
+
+    Several agent families in one grid: the grid's fixed settings and axes of one family reach that family's
+    trials only (:func:`~.spec.family_settings`; a variant that names its agent keeps all its own settings, so a
+    wrong one is refused), and a (bonus, agent) pair the bonus does not support (``rnd`` with ``rainbow``) is
+    left out, one line each in ``left_out``. An agent of the grid left with no trial at all is refused, one line,
+    before anything runs."""
     trials: list[Trial] = []
+    asked_agents: dict[str, int] = {}
     seen: dict[str, str] = {}
     out = Path(out).absolute()  # the children run in the Ray worker's directory, not ours
     axes = spec["axes"]
@@ -68,13 +92,24 @@ def build_trials(spec: dict[str, Any], out: Path, defaults: dict[str, Any] | Non
     for game in spec["games"]:
         check_game(game)
         for variant in spec["variants"]:
+            agent = variant.get("agent", "ppo")
+            asked_agents.setdefault(agent, 0)
+            fixed = family_settings(spec["fixed"], agent)
+            own = variant if "agent" in variant else family_settings(variant, agent)
             for combo in combos:
+                combo = family_settings(combo, agent)
                 for seed in spec["seeds"]:
-                    values = {**(defaults or {}), **spec["fixed"], **variant, **combo, "game": game, "seed": seed}
-                    extra = {k: v for k, v in {**variant, **combo}.items() if k != "bonus"}
-                    bonus = values.get("bonus", TrainConfig.bonus)
-                    name = trial_name(game, bonus, seed, extra)
-                    shown = {"game": game, "bonus": bonus, "seed": seed, **spec["fixed"], **extra}
+                    values = {**(defaults or {}), **fixed, **own, **combo, "game": game, "seed": seed}
+                    extra = {k: v for k, v in {**own, **combo}.items() if k not in ("bonus", "agent")}
+                    bonus = values.get("bonus") or AGENT_DEFAULTS.get(agent, AGENT_DEFAULTS["ppo"])["bonus"]
+                    if not bonus_runs_with(bonus, agent, values.get("plugins", [])):
+                        note = f"--bonus {bonus} does not support --agent {agent}: its {agent} trials are left out"
+                        if left_out is not None and note not in left_out:
+                            left_out.append(note)
+                        continue
+                    name = trial_name(game, bonus, seed, extra, agent)
+                    family = {} if agent == "ppo" else {"agent": agent}
+                    shown = {"game": game, **family, "bonus": bonus, "seed": seed, **fixed, **extra}
                     cfg = prepare_trial(name, {**values, "run_dir": str(out / name), "progress": False}, shown)
                     key = json.dumps({k: v for k, v in cfg.to_dict().items() if k != "run_dir"}, sort_keys=True)
                     if key in seen:
@@ -83,6 +118,12 @@ def build_trials(spec: dict[str, Any], out: Path, defaults: dict[str, Any] | Non
                     if any(t.name == name for t in trials):
                         raise ConfigError(f"two different trials would share the run directory {out / name}")
                     trials.append(Trial(name, cfg, extra))
+                    asked_agents[agent] += 1
+    empty = [a for a, n in asked_agents.items() if n == 0]
+    if empty:
+        because = [n for n in left_out or [] if f"--agent {empty[0]}:" in n]
+        why = f" ({because[0]})" if because else ""
+        raise ConfigError(f"no trial of the grid runs --agent {empty[0]}{why}; give it a bonus it supports")
     return trials
 
 
@@ -103,7 +144,8 @@ def run_state(run_dir: Path, want: TrainConfig, asked: str = "this sweep") -> st
     if not (run_dir / "config.json").is_file():
         raise ConfigError(f"{run_dir} exists but has no config.json (not a partaware run); move it away")
     try:
-        have = load_json(run_dir / "config.json")
+        # resolved: a run recorded before the agent and protocol settings has neither (it ran ppo, rnd)
+        have = resolve(load_json(run_dir / "config.json"))
     except (ValueError, TypeError) as exc:
         raise ConfigError(f"{run_dir}/config.json is unreadable: {exc}") from None
     for f in dataclasses.fields(TrainConfig):
@@ -134,6 +176,7 @@ def results(trials: list[Trial]) -> list[dict[str, Any]]:
                 "name": t.name,
                 "run_dir": str(t.run_dir),
                 "game": t.cfg.game,
+                "agent": t.cfg.agent,
                 "bonus": t.cfg.bonus,
                 "seed": t.cfg.seed,
                 **t.overrides,
