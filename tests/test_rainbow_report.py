@@ -105,3 +105,17 @@ def test_a_run_recorded_before_agent_and_protocol_reports_as_before(tmp_path):
     assert before["source_of_method"]["part-rnd"] == "this repo (the paper's Ours); RND protocol"
     assert before["ours"] == after["ours"] and before["our_change"] == after["our_change"]
     assert [r["kind"] for r in before["rows"]] == ["paper"] * 6 + ["ours"] * 2
+
+
+def test_the_budget_caveat_measures_each_family_against_its_own_paper_budget(tmp_path):
+    """The paper's Rainbow rows are Taiga et al.'s 50M agent steps (200M frames), its PPO rows 200M steps: a
+    Rainbow run of 25M steps is half of its rows' budget, a PPO run of 25M an eighth of its."""
+    root = tmp_path / "runs"
+    write_run(root, "rainbow", [1.0], step=25_000_000, agent="rainbow")
+    (caveat,) = [c for c in build(root)["caveats"] if c["kind"] == "budget"]
+    assert "50% of the paper's 50M for rainbow" in caveat["text"] and caveat["level"] == "note"
+
+    root = tmp_path / "ppo"
+    write_run(root, "ppo-rnd", [1.0], step=25_000_000, bonus="rnd")
+    (caveat,) = [c for c in build(root)["caveats"] if c["kind"] == "budget"]
+    assert "12.5% of the paper's 200M for ppo" in caveat["text"] and caveat["level"] == "strong"

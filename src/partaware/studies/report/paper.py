@@ -89,4 +89,7 @@ PAPER_PROTOCOL_OF_ROW = {
 #: steps"; the paper states no other, so Table II's scores are read as the end of 200M steps (like the
 #: `paper-table2` sweep preset, we read its steps as agent steps, 4 frames each).
 PAPER_BUDGET_STEPS = 200_000_000
+#: The budget of the rows a family's runs stand beside: PPO's as above; the Rainbow rows are Taiga et al.'s
+#: Dopamine runs, 200 iterations of 250,000 agent steps (50M agent steps, 200M frames).
+PAPER_BUDGET_OF_AGENT = {"ppo": PAPER_BUDGET_STEPS, "rainbow": 50_000_000}
 PAPER_SEEDS = 3

@@ -8,6 +8,7 @@ from typing import Any
 
 from ...games import PAPER_GAMES
 from .paper import (
+    PAPER_BUDGET_OF_AGENT,
     PAPER_BUDGET_STEPS,
     PAPER_GAME_ORDER,
     PAPER_PRINTED_CHANGE,
@@ -26,20 +27,26 @@ def _caveat(kind: str, level: str, text: str) -> dict[str, str]:
 
 
 def _budget_caveat(runs: list[Run]) -> dict[str, str] | None:
-    budgets = sorted({r.cfg.total_steps for r in runs})
-    if not budgets or budgets[0] >= PAPER_BUDGET_STEPS:
+    """A caveat when the runs trained for less than the paper's rows they stand beside (PPO's 200M steps as we
+    read them; the Rainbow rows' 50M agent steps, Taiga et al.'s 200M frames)."""
+    shares = sorted({r.cfg.total_steps / PAPER_BUDGET_OF_AGENT.get(r.agent, PAPER_BUDGET_STEPS) for r in runs})
+    if not shares or shares[0] >= 1.0:
         return None
-    share = budgets[-1] / PAPER_BUDGET_STEPS
+    budgets = sorted({r.cfg.total_steps for r in runs})
     span = format_steps(budgets[0]) + (f"-{format_steps(budgets[-1])}" if len(budgets) > 1 else "")
+    of_paper = " and ".join(
+        f"the paper's {format_steps(PAPER_BUDGET_OF_AGENT.get(a, PAPER_BUDGET_STEPS))} for {a}"
+        for a in sorted({r.agent for r in runs})
+    )
     return _caveat(
         "budget",
-        "strong" if share < 0.25 else "note",
+        "strong" if shares[-1] < 0.25 else "note",
         f"Budget: these runs trained for {span} environment steps each, "
-        f"{100 * budgets[0] / PAPER_BUDGET_STEPS:.3g}%"
-        + (f"-{100 * share:.3g}%" if len(budgets) > 1 else "")
-        + f" of the paper's {format_steps(PAPER_BUDGET_STEPS)} (Table I, Fig. 12). Their final scores are "
+        f"{100 * shares[0]:.3g}%"
+        + (f"-{100 * shares[-1]:.3g}%" if len(shares) > 1 else "")
+        + f" of {of_paper} (Table I, Fig. 12; Taiga et al. for Rainbow). Their final scores are "
         "scores early in training: they cannot confirm or refute the paper's Table II numbers, which are "
-        "final scores after 200M steps, nor the relative changes beside them.",
+        "final scores, nor the relative changes beside them.",
     )
 
 
