@@ -13,8 +13,9 @@ from ..config import TrainConfig
 PAPER_TOTAL_STEPS: int = next(f.default for f in dataclasses.fields(TrainConfig) if f.name == "total_steps")
 #: the README's quickstart, a run of minutes on a CPU
 SMALL_RUN = "--num-envs 8 --total-steps 50000"
-#: a Rainbow run of minutes on a CPU: a budget, a replay memory and a warm-up that fit it
-SMALL_RAINBOW_RUN = "--agent rainbow --total-steps 50000 --replay-capacity 50000 --learning-starts 5000"
+#: a Rainbow run of minutes on a CPU (an update costs about 0.2 s on 2 AVX2 cores, so about 20 agent steps/s once
+#: learning starts): a budget, a replay memory and a warm-up that fit it
+SMALL_RAINBOW_RUN = "--agent rainbow --total-steps 10000 --replay-capacity 10000 --learning-starts 1000"
 
 
 def plan_lines(cfg: TrainConfig, device: str, from_step: int = 0) -> list[str]:
