@@ -10,7 +10,7 @@ import sys
 from typing import Any
 
 from .. import checks
-from ..config import TrainConfig
+from ..config import AGENT_DEFAULTS, AGENTS, TrainConfig
 from ..errors import ConfigError
 from ..fileio import write_text_atomic
 from ..run import prepare_config
@@ -29,7 +29,7 @@ PPO_ONLY: dict[str, Any] = {
 }
 RAINBOW_ONLY: dict[str, Any] = {
     "replay_capacity": 100_000,
-    "learning_starts": 20_000,
+    "learning_starts": next(f.default for f in dataclasses.fields(TrainConfig) if f.name == "learning_starts"),
     "env_steps": 1_000,
     "updates": 200,
     "loop_steps": 10_000,
@@ -37,8 +37,6 @@ RAINBOW_ONLY: dict[str, Any] = {
     "fill_frames": 4_096,
     "scratch_dir": None,
 }
-#: parallel environments per family: the paper's PPO 128, Dopamine's Rainbow 1
-NUM_ENVS = {"ppo": 128, "rainbow": 1}
 
 
 def add_parser(sub: Any) -> None:
@@ -52,7 +50,7 @@ def add_parser(sub: Any) -> None:
     bench.add_argument(
         "--agent",
         default="ppo",
-        choices=tuple(NUM_ENVS),
+        choices=tuple(AGENTS),
         help="agent family to measure: ppo (each bonus's parts and loop) or rainbow (Dopamine's Rainbow at its "
         "settings: env, replay add and sample, update, full loop, memory)",
     )
@@ -160,7 +158,7 @@ def _family_flags(args: argparse.Namespace) -> None:
         if getattr(args, name) is None:
             setattr(args, name, default)
     if args.num_envs is None:
-        args.num_envs = NUM_ENVS[args.agent]
+        args.num_envs = AGENT_DEFAULTS[args.agent]["num_envs"]  # the paper's PPO 128, Dopamine's Rainbow 1
 
 
 def _machine_settings(args: argparse.Namespace) -> dict[str, Any]:

@@ -15,6 +15,11 @@ from ..errors import ConfigError, UsageError
 from .parsing import float_arg, game_arg, input_file_arg, int_arg, out_dir_arg, seed_arg
 
 
+def _add_agents_flag(p: argparse.ArgumentParser, help_text: str) -> None:
+    """``--agents A [A ...]``, the agent families a grid runs (compare's and sweep's, each with its own help)."""
+    p.add_argument("--agents", nargs="+", choices=tuple(AGENTS), metavar="A", default=None, help=help_text)
+
+
 def add_parsers(sub: Any) -> None:
     _add_compare_parser(sub)
     _add_sweep_parser(sub)
@@ -61,13 +66,9 @@ def _add_compare_parser(sub: Any) -> None:
         help=f"bonuses to compare, from {', '.join(available())} or registered by a --train-arg=--plugin=SPEC "
         f"(default: {' '.join(compare.DEFAULT_BONUSES)}; with --plot-only: those found)",
     )
-    p.add_argument(
-        "--agents",
-        nargs="+",
-        choices=tuple(AGENTS),
-        metavar="A",
-        default=None,
-        help=f"agent families, each run with each --bonus it supports: {', '.join(AGENTS)} (default: ppo). A "
+    _add_agents_flag(
+        p,
+        f"agent families, each run with each --bonus it supports: {', '.join(AGENTS)} (default: ppo). A "
         "Rainbow run is OUT/rainbow-<bonus>-s<seed>, its row rainbow (no bonus) or rainbow+<bonus>; its replay and "
         "schedules are scaled to the budget (replay 50,000, learning from 1,000 adds; --train-arg overrides), "
         "and a --train-arg of one family (--num-steps is PPO's) reaches that family's runs only",
@@ -163,13 +164,9 @@ def _add_sweep_parser(sub: Any) -> None:
     )
     p.add_argument("--game", nargs="+", type=game_arg, metavar="G", default=None, help="games (an axis)")
     p.add_argument("--bonus", nargs="+", metavar="B", default=None, help="bonuses (an axis), any registered name")
-    p.add_argument(
-        "--agents",
-        nargs="+",
-        choices=tuple(AGENTS),
-        metavar="A",
-        default=None,
-        help=f"agent families (an axis over the bonuses): {', '.join(AGENTS)} (default: ppo). A setting of one "
+    _add_agents_flag(
+        p,
+        f"agent families (an axis over the bonuses): {', '.join(AGENTS)} (default: ppo). A setting of one "
         "family (--set num_steps=64 is PPO's, --set replay_capacity=50000 Rainbow's) applies to that family's "
         "trials only; a bonus an agent does not support (rainbow runs bonus none) is left out for it, with a "
         "note. Trial names name a family other than ppo: Seaquest-rainbow-none-s1",
